@@ -1,0 +1,482 @@
+"""Identification of the 54 + 2 geometric parameters from measured postures.
+
+Two methods reach the same optimum on consistent data:
+
+- `fk` (default, the paper's): output-error cost of eq. (4), residuals [x, y, z, phi] measured
+  minus computed by forward kinematics, generalised-least-squares weighted by the sensors' noise
+  (device noise plus slider noise carried through FK), Jacobian analytic by the implicit function
+  theorem.
+- `ik-residual`: inverse-kinematic residuals lambda(X) - lambda_measured with the unmeasured psi,
+  theta of every posture as nuisance unknowns, a sparse Jacobian, no forward kinematics at all.
+
+Both use `scipy.optimize.least_squares` with bounds as lsqnonlin (dogbox by default: on this
+problem it needs about a third of the iterations of trust-region-reflective). A trial
+step that makes a posture unassemblable returns non-finite residuals, which the solver rejects by
+shrinking its trust region. The cost is recorded at every accepted iterate (the paper's Fig. 4).
+
+Not modelled: joint-level errors beyond the 56 geometric parameters (backlash, encoder scale),
+outliers other than through the optional robust loss.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import least_squares
+
+from calib.errors import IdentificationError
+from calib.geometry import Geometry
+from calib.kinematics import chain_terms, forward_kinematics, inverse_kinematics, pose_jacobian
+from calib.measurements import Measurements, SensorNoise
+from calib.model import (
+    POSE4,
+    chain_diagonal,
+    computed_pose_jacobian,
+    ik_parameter_jacobian,
+    ik_residual_components,
+    measured_pose4,
+    measured_pose_jacobian,
+    pose_error_components,
+    whitening,
+)
+from calib.parameters import PARAMETER_NAMES, ParameterSpace, match_names
+from calib.rotation import wrap_angle
+from calib.statistics import Identifiability, analyse_jacobian, correlation, covariance_from_svd
+
+log = logging.getLogger(__name__)
+
+METHODS = ("fk", "ik-residual")
+LOSSES = ("linear", "soft_l1", "huber", "cauchy", "arctan")
+
+
+@dataclasses.dataclass(frozen=True)
+class IdentifyOptions:
+    """How to identify. `fixed` holds name patterns kept at their nominal values; `lower`, `upper`
+    (56,) replace the default bounds; `f_scale` is in units of the weighted (whitened) residual."""
+
+    method: str = "fk"
+    fixed: tuple[str, ...] = ()
+    loss: str = "linear"
+    f_scale: float = 3.0
+    noise: SensorNoise = dataclasses.field(default_factory=SensorNoise)
+    lower: np.ndarray | None = None
+    upper: np.ndarray | None = None
+    solver: str = "dogbox"
+    max_nfev: int = 100
+    ftol: float = 1e-10
+    xtol: float = 1e-10
+    gtol: float = 1e-10
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+        if self.solver not in ("dogbox", "trf"):
+            raise ValueError(f"solver must be 'dogbox' or 'trf', got {self.solver!r}")
+        if self.loss not in LOSSES:
+            raise ValueError(f"loss must be one of {LOSSES}, got {self.loss!r}")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class IdentificationResult:
+    """Outcome of `identify`. Vectors are over all 56 parameters in PARAMETER_NAMES order; `std`
+    is NaN for fixed parameters; `correlation` is over the free ones (`free` mask); `noise` is the
+    sensor noise the solve was weighted by; `sigma2` the a-posteriori variance factor of the
+    weighted residuals; `residual_ratio` the RMS of each residual component over the RMS its noise
+    model predicts (x, y, z, phi for fk; the six sliders for ik-residual): values far from 1 say
+    the assumed noise of that sensor is off."""
+
+    method: str
+    nominal: Geometry
+    identified: Geometry
+    names: tuple[str, ...]
+    p_nominal: np.ndarray
+    p_identified: np.ndarray
+    free: np.ndarray
+    std: np.ndarray
+    covariance: np.ndarray
+    correlation: np.ndarray
+    identifiability: Identifiability
+    cost_history: tuple[float, ...]
+    sigma2: float
+    noise: SensorNoise
+    residual_ratio: np.ndarray
+    n_input: int
+    n_nonfinite: int
+    n_unassemblable: int
+    n_used: int
+    used_rows: np.ndarray
+    success: bool
+    message: str
+    n_iterations: int
+    nfev: int
+    elapsed_s: float
+
+    def strongly_correlated(self, threshold: float = 0.95) -> list[tuple[str, str, float]]:
+        """Pairs of free parameters whose |correlation| exceeds threshold, strongest first."""
+        names = [n for n, f in zip(self.names, self.free, strict=True) if f]
+        c = self.correlation
+        iu = np.triu_indices(len(names), 1)
+        sel = np.abs(c[iu]) > threshold
+        pairs = [
+            (names[i], names[j], float(c[i, j]))
+            for i, j in zip(iu[0][sel], iu[1][sel], strict=True)
+        ]
+        return sorted(pairs, key=lambda t: -abs(t[2]))
+
+
+class _Evaluations:
+    """A small cache of the last evaluations, keyed by the solver's parameter vector."""
+
+    def __init__(self, size: int = 4) -> None:
+        self.size = size
+        self.items: dict[bytes, object] = {}
+
+    def put(self, x: np.ndarray, value: object) -> None:
+        self.items[x.tobytes()] = value
+        while len(self.items) > self.size:
+            self.items.pop(next(iter(self.items)))
+
+    def get(self, x: np.ndarray) -> object | None:
+        return self.items.get(x.tobytes())
+
+
+class _FkProblem:
+    """Residuals and Jacobian of the output-error (eq. 4) cost over the free parameters."""
+
+    def __init__(
+        self,
+        space: ParameterSpace,
+        m: Measurements,
+        p0: np.ndarray,
+        free: np.ndarray,
+        poses0: np.ndarray,
+        W: np.ndarray,
+        noise: SensorNoise,
+    ) -> None:
+        self.space, self.m, self.p0, self.free, self.W = space, m, p0, free, W
+        self.noise = noise
+        self.poses = poses0
+        self.cache = _Evaluations()
+        self.history: list[float] = []
+        self.linear: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def _guess(self, x: np.ndarray) -> np.ndarray:
+        """FK starting poses for x: the last Jacobian point's solution moved along dX/dp."""
+        if self.linear is None:
+            return self.poses
+        x_j, poses_j, dx_j = self.linear
+        delta = dx_j @ (x - x_j)
+        limit = np.array([0.01, 0.01, 0.01, 0.02, 0.02, 0.02])
+        scale = np.maximum(np.max(np.abs(delta) / limit, axis=1), 1.0)
+        return poses_j + delta / scale[:, None]
+
+    def full(self, x: np.ndarray) -> np.ndarray:
+        p = self.p0.copy()
+        p[self.free] = x
+        return p
+
+    def _state(self, x: np.ndarray) -> tuple[Geometry, np.ndarray, np.ndarray] | None:
+        hit = self.cache.get(x)
+        if hit is not None:
+            return hit  # type: ignore[return-value]
+        g = self.space.to_geometry(self.full(x))
+        fk = forward_kinematics(g, self.m.joints, self._guess(x))
+        if not fk.all_converged:
+            log.debug("trial step rejected: %d postures unassemblable", int(np.sum(~fk.converged)))
+            return None
+        e = measured_pose4(g, self.m) - fk.poses[:, POSE4]
+        e[:, 3] = wrap_angle(e[:, 3])
+        r = np.einsum("nij,nj->ni", self.W, e).ravel()
+        self.poses = fk.poses
+        state = (g, fk.poses, r)
+        self.cache.put(x, state)
+        return state
+
+    def fun(self, x: np.ndarray) -> np.ndarray:
+        state = self._state(x)
+        if state is None:
+            return np.full(4 * len(self.m), np.nan)
+        return state[2]
+
+    def jac(self, x: np.ndarray) -> np.ndarray:
+        state = self._state(x)
+        if state is None:  # cannot happen at an accepted point; keep the solver honest anyway
+            raise IdentificationError("Jacobian requested at an unassemblable parameter vector")
+        g, poses, r = state
+        p = self.full(x)
+        dxc, _ = computed_pose_jacobian(self.space, p, g, poses)
+        self.linear = (x.copy(), poses, dxc[:, :, self.free])
+        de = measured_pose_jacobian(g, self.m) - dxc[:, POSE4, :]
+        J = np.einsum("nij,njk->nik", self.W, de[:, :, self.free]).reshape(-1, int(self.free.sum()))
+        self.history.append(0.5 * float(r @ r))
+        return J
+
+    def parameter_jacobian(self, x: np.ndarray) -> np.ndarray:
+        return self.jac(x)
+
+    def noise_components(
+        self, x: np.ndarray, noise: SensorNoise
+    ) -> tuple[np.ndarray, np.ndarray, float]:
+        """Raw pose errors (N, 4) at x, their covariance components, the fit's dof fraction."""
+        state = self._state(x)
+        if state is None:
+            raise IdentificationError("solution is unassemblable")
+        g, poses, _ = state
+        e = measured_pose4(g, self.m) - poses[:, POSE4]
+        e[:, 3] = wrap_angle(e[:, 3])
+        _, jinv = computed_pose_jacobian(self.space, self.full(x), g, poses)
+        m_eq = e.size
+        return e, pose_error_components(g, self.m, jinv, noise), (m_eq - x.size) / m_eq
+
+    def residual_ratio(self, x: np.ndarray) -> np.ndarray:
+        e, comps, dof = self.noise_components(x, self.noise)
+        predicted = np.einsum("knii->i", comps) / len(self.m)
+        return np.sqrt(np.mean(e**2, axis=0) / predicted / dof)
+
+
+class _IkProblem:
+    """Inverse-kinematic residuals with psi, theta of each posture as nuisance unknowns."""
+
+    def __init__(
+        self,
+        space: ParameterSpace,
+        m: Measurements,
+        p0: np.ndarray,
+        free: np.ndarray,
+        W: np.ndarray,
+        dense: bool,
+        noise: SensorNoise,
+    ) -> None:
+        self.space, self.m, self.p0, self.free, self.W = space, m, p0, free, W
+        self.noise = noise
+        self.nf = int(free.sum())
+        self.n = len(m)
+        self.dense = dense
+        self.history: list[float] = []
+        n6 = 6 * self.n
+        self.rows_p = np.repeat(np.arange(n6), self.nf)
+        self.cols_p = np.tile(np.arange(self.nf), n6)
+        self.rows_q = np.arange(n6)
+        self.cols_q = np.repeat(np.arange(self.n), 6)
+
+    def split(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        p = self.p0.copy()
+        p[self.free] = x[: self.nf]
+        return p, x[self.nf :].reshape(2, self.n)
+
+    def poses(self, g: Geometry, tilt: np.ndarray) -> np.ndarray:
+        pos = measured_pose4(g, self.m)
+        return np.column_stack([pos[:, :3], tilt[0], tilt[1], self.m.phi])
+
+    def fun(self, x: np.ndarray) -> np.ndarray:
+        p, tilt = self.split(x)
+        g = self.space.to_geometry(p)
+        lam = inverse_kinematics(g, self.poses(g, tilt))
+        return np.einsum("nij,nj->ni", self.W, lam - self.m.joints).ravel()
+
+    def blocks(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Weighted residuals (N, 6), parameter block (N, 6, nf) and nuisance block (N, 6, 2)."""
+        p, tilt = self.split(x)
+        g = self.space.to_geometry(p)
+        poses = self.poses(g, tilt)
+        t = chain_terms(g, poses)
+        jx = pose_jacobian(g, poses, t)
+        dlam = chain_diagonal(ik_parameter_jacobian(self.space, p, g, poses, t))
+        dlam += np.einsum("nij,njk->nik", jx[:, :, :3], measured_pose_jacobian(g, self.m)[:, :3, :])
+        jp = np.einsum("nij,njk->nik", self.W, dlam[:, :, self.free])
+        jq = np.einsum("nij,njk->nik", self.W, jx[:, :, 3:5])
+        r = np.einsum("nij,nj->ni", self.W, t.lam - self.m.joints)
+        return r, jp, jq
+
+    def jac(self, x: np.ndarray) -> np.ndarray | sp.csr_matrix:
+        r, jp, jq = self.blocks(x)
+        self.history.append(0.5 * float(np.sum(r * r)))
+        data = np.concatenate([jp.ravel(), jq[:, :, 0].ravel(), jq[:, :, 1].ravel()])
+        rows = np.concatenate([self.rows_p, self.rows_q, self.rows_q])
+        cols = np.concatenate([self.cols_p, self.nf + self.cols_q, self.nf + self.n + self.cols_q])
+        J = sp.csr_matrix((data, (rows, cols)), shape=(6 * self.n, self.nf + 2 * self.n))
+        return J.toarray() if self.dense else J
+
+    def noise_components(
+        self, x: np.ndarray, noise: SensorNoise
+    ) -> tuple[np.ndarray, np.ndarray, float]:
+        """Raw IK residuals (N, 6) at x, their covariance components, the fit's dof fraction."""
+        p, tilt = self.split(x)
+        g = self.space.to_geometry(p)
+        poses = self.poses(g, tilt)
+        r = inverse_kinematics(g, poses) - self.m.joints
+        return r, ik_residual_components(g, self.m, poses, noise), (r.size - x.size) / r.size
+
+    def residual_ratio(self, x: np.ndarray) -> np.ndarray:
+        r, comps, dof = self.noise_components(x, self.noise)
+        predicted = np.einsum("knii->i", comps) / len(self.m)
+        return np.sqrt(np.mean(r**2, axis=0) / predicted / dof)
+
+    def parameter_jacobian(self, x: np.ndarray) -> np.ndarray:
+        """Parameter columns with the nuisance unknowns projected out, posture by posture."""
+        _, jp, jq = self.blocks(x)
+        q, _ = np.linalg.qr(jq)  # (N, 6, 2)
+        return (jp - q @ (q.transpose(0, 2, 1) @ jp)).reshape(-1, self.nf)
+
+
+def _start_poses(nominal: Geometry, m: Measurements) -> np.ndarray:
+    """Starting guesses: the commanded poses, or the reference posture where none were recorded."""
+    if m.pose_cmd is not None:
+        return m.pose_cmd
+    return np.tile([0.0, 0.0, nominal.L0, 0.0, 0.0, 0.0], (len(m), 1))
+
+
+def identify(
+    nominal: Geometry, m: Measurements, options: IdentifyOptions | None = None
+) -> IdentificationResult:
+    """Identify the geometry from measurements `m`, starting from `nominal`.
+
+    Rows with any non-finite reading are left out and counted (`n_nonfinite`), and so are rows
+    that cannot be assembled for the nominal geometry (`n_unassemblable`). With
+    `estimate_noise`, a first solve's residuals give each sensor's actual noise (variance
+    components), and the final solve, again from the nominal, is weighted by it. Raises
+    IdentificationError when fewer equations remain than free parameters.
+    """
+    opt = options or IdentifyOptions()
+    t0 = time.perf_counter()
+    n_input = len(m)
+    finite = m.finite()
+    rows = np.flatnonzero(finite)
+    mu = m.subset(rows)
+    space = ParameterSpace(nominal)
+    p0 = space.to_vector(nominal)
+    free = ~match_names(opt.fixed)
+    nf = int(free.sum())
+    if nf == 0:
+        raise IdentificationError("every parameter is fixed: nothing to identify")
+    lower, upper = space.default_bounds(p0)
+    if opt.lower is not None:
+        lower = np.asarray(opt.lower, dtype=float)
+    if opt.upper is not None:
+        upper = np.asarray(opt.upper, dtype=float)
+    guess = _start_poses(nominal, mu)
+
+    if opt.method == "fk":
+        fk0 = forward_kinematics(nominal, mu.joints, guess)
+        ok = fk0.converged
+        poses0 = fk0.poses[ok]
+    else:
+        tilt0 = np.column_stack([measured_pose4(nominal, mu)[:, :3], guess[:, 3:5], mu.phi])
+        ok = np.all(np.isfinite(inverse_kinematics(nominal, tilt0)), axis=1)
+        poses0 = tilt0[ok]
+    n_unassemblable = int(np.sum(~ok))
+    rows, mu = rows[ok], mu.subset(ok)
+    _check_count(len(mu), 4, nf)
+
+    problem, sol = _solve(opt, space, mu, p0, free, poses0, opt.noise, lower, upper)
+    history = list(problem.history)
+    final_cost = 0.5 * float(sol.fun @ sol.fun)
+    if not history or history[-1] != final_cost:
+        history.append(final_cost)
+    p_hat = p0.copy()
+    p_hat[free] = sol.x[:nf]
+    identified = space.to_geometry(p_hat)
+    Jp = problem.parameter_jacobian(sol.x)
+    names_free = tuple(n for n, f in zip(PARAMETER_NAMES, free, strict=True) if f)
+    ident, scale, vt = analyse_jacobian(Jp, names_free)
+    dof = sol.fun.size - sol.x.size
+    sigma2 = float(sol.fun @ sol.fun) / max(dof, 1)
+    cov_free = covariance_from_svd(Jp, scale, vt, ident.singular_values, sigma2, ident.rank)
+    cov = np.full((len(PARAMETER_NAMES), len(PARAMETER_NAMES)), np.nan)
+    cov[np.ix_(free, free)] = cov_free
+    std = np.full(len(PARAMETER_NAMES), np.nan)
+    std[free] = np.sqrt(np.clip(np.diag(cov_free), 0.0, None))
+    elapsed = time.perf_counter() - t0
+    log.info(
+        "identified %d parameters from %d postures in %.3f s (%s)",
+        nf,
+        len(mu),
+        elapsed,
+        sol.message,
+    )
+    return IdentificationResult(
+        method=opt.method,
+        nominal=nominal,
+        identified=identified,
+        names=PARAMETER_NAMES,
+        p_nominal=p0,
+        p_identified=p_hat,
+        free=free,
+        std=std,
+        covariance=cov,
+        correlation=correlation(cov_free),
+        identifiability=ident,
+        cost_history=tuple(history),
+        sigma2=sigma2,
+        noise=opt.noise,
+        residual_ratio=problem.residual_ratio(sol.x),
+        n_input=n_input,
+        n_nonfinite=int(np.sum(~finite)),
+        n_unassemblable=n_unassemblable,
+        n_used=len(mu),
+        used_rows=rows,
+        success=bool(sol.success),
+        message=str(sol.message),
+        n_iterations=len(problem.history),
+        nfev=int(sol.nfev),
+        elapsed_s=elapsed,
+    )
+
+
+def _solve(
+    opt: IdentifyOptions,
+    space: ParameterSpace,
+    m: Measurements,
+    p0: np.ndarray,
+    free: np.ndarray,
+    poses0: np.ndarray,
+    noise: SensorNoise,
+    lower: np.ndarray,
+    upper: np.ndarray,
+):
+    """One weighted solve from the nominal; returns the problem (with its cost history) and the
+    solver's result."""
+    nf = int(free.sum())
+    problem: _FkProblem | _IkProblem
+    if opt.method == "fk":
+        _, jinv = computed_pose_jacobian(space, p0, space.reference, poses0)
+        W = whitening(pose_error_components(space.reference, m, jinv, noise).sum(axis=0))
+        problem = _FkProblem(space, m, p0, free, poses0, W, noise)
+        x0, lo, hi = p0[free], lower[free], upper[free]
+        tr_solver = "exact"
+    else:
+        cov = ik_residual_components(space.reference, m, poses0, noise).sum(axis=0)
+        dense = 6 * len(m) * (nf + 2 * len(m)) <= 4_000_000
+        problem = _IkProblem(space, m, p0, free, whitening(cov), dense, noise)
+        x0 = np.concatenate([p0[free], poses0[:, 3], poses0[:, 4]])
+        lo = np.concatenate([lower[free], np.full(2 * len(m), -np.inf)])
+        hi = np.concatenate([upper[free], np.full(2 * len(m), np.inf)])
+        tr_solver = "exact" if dense else "lsmr"
+    sol = least_squares(
+        problem.fun,
+        np.clip(x0, lo, hi),
+        jac=problem.jac,
+        bounds=(lo, hi),
+        method=opt.solver,
+        x_scale="jac",
+        loss=opt.loss,
+        f_scale=opt.f_scale,
+        max_nfev=opt.max_nfev,
+        ftol=opt.ftol,
+        xtol=opt.xtol,
+        gtol=opt.gtol,
+        tr_solver=tr_solver,
+    )
+    return problem, sol
+
+
+def _check_count(n: int, per_posture: int, nf: int) -> None:
+    if per_posture * n <= nf:
+        raise IdentificationError(
+            f"{n} usable postures give {per_posture * n} equations for {nf} free parameters: "
+            f"at least {nf // per_posture + 1} postures are needed"
+        )

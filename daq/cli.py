@@ -1,0 +1,224 @@
+"""The `daq` command line.
+
+Exit status: 0 done, 2 bad input (one line on stderr naming the file and key), 3 a fault stopped
+the run (data kept), 130 interrupted. BLAS runs single-threaded unless OPENBLAS_NUM_THREADS (or
+OMP_NUM_THREADS) says otherwise: the problems here are small and threads cost more than they give.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import logging  # noqa: E402
+import sys  # noqa: E402
+from collections.abc import Sequence  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from calib.errors import IdentificationError, InputError  # noqa: E402
+
+EXIT_OK, EXIT_BAD_INPUT, EXIT_FAULT, EXIT_INTERRUPTED = 0, 2, 3, 130
+log = logging.getLogger("daq")
+
+
+def _writable_target(path: Path, what: str) -> None:
+    if path.exists() and path.is_dir():
+        raise InputError(str(path), what, "is a directory")
+    if not path.parent.exists():
+        raise InputError(str(path), what, f"directory {path.parent} does not exist")
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
+
+
+def cmd_synth(args: argparse.Namespace) -> int:
+    from calib import Geometry
+    from daq.simulated import synthesize_run
+
+    nominal = Geometry.load(args.model)
+    if args.postures < 1:
+        raise InputError("--postures", "", f"must be at least 1, got {args.postures}")
+    out = Path(args.out)
+    _writable_target(out, "OUT")
+    info = synthesize_run(out, nominal, args.postures, args.seed, errors=args.errors)
+    log.info(
+        "wrote %s: %d postures, %d valid (seed %d)",
+        out,
+        info["n_postures"],
+        info["n_valid"],
+        args.seed,
+    )
+    print(f"{out}: {info['n_postures']} postures, {info['n_valid']} valid, seed {args.seed}")
+    return EXIT_OK
+
+
+def cmd_identify(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from calib import Geometry, IdentifyOptions
+    from daq.identification_report import run_identification
+    from daq.runfile import read_run, save_calibration
+    from daq.tables import print_report
+
+    run = read_run(args.run)
+    nominal = Geometry.load(args.model) if args.model else None
+    fixed = tuple(p for p in (args.fix or "").split(",") if p.strip())
+    if not 0.0 <= args.holdout < 1.0:
+        raise InputError("--holdout", "", f"must lie in [0, 1), got {args.holdout}")
+    for target, what in ((args.out_model, "--out-model"), (args.json, "--json")):
+        if target:
+            _writable_target(Path(target), what)
+    options = IdentifyOptions(method=args.method, fixed=fixed, loss=args.loss)
+    from calib.parameters import match_names
+
+    match_names(fixed)  # unknown patterns are bad input, before any work
+    try:
+        report = run_identification(
+            run, nominal, holdout=args.holdout, seed=args.seed, options=options
+        )
+    except IdentificationError as exc:
+        raise InputError(str(args.run), "/postures", str(exc)) from None
+    summary = report.summary()
+    console = Console(highlight=False, width=max(Console().width, 110))
+    if not args.quiet:
+        print_report(report, console, parameters=not args.no_parameters)
+    if args.out_model:
+        report.result.identified.save(args.out_model)
+        console.print(f"identified geometry written to {args.out_model}")
+    if args.json:
+        _write_text_atomic(Path(args.json), json.dumps(summary, indent=1))
+        console.print(f"summary written to {args.json}")
+    if args.save:
+        name = save_calibration(args.run, summary, report.result.identified)
+        console.print(f"results saved in {args.run}:/calibration/{name}")
+    return EXIT_OK
+
+
+def cmd_inspect(args: argparse.Namespace) -> int:
+    import h5py
+    import numpy as np
+
+    from daq.runfile import read_run
+
+    run = read_run(args.run)
+    print(
+        f"{run.path}: {run.attrs.get('format')} v{run.attrs.get('format_version')}, "
+        f"created {run.attrs.get('created', '?')}"
+    )
+    for k, v in sorted(run.attrs.items()):
+        if k not in ("format", "format_version", "created"):
+            print(f"  {k} = {v}")
+    n = len(run.measurements)
+    print(
+        f"  postures: {n}, valid {int(np.sum(run.valid))}, "
+        f"finite {int(np.sum(run.measurements.finite()))}"
+    )
+    print(
+        f"  nominal: {run.nominal.name}, L0 = {run.nominal.L0:.4f} m; "
+        f"truth stored: {run.truth is not None}"
+    )
+    with h5py.File(run.path, "r") as f:
+
+        def show(name: str, obj: object) -> None:
+            if isinstance(obj, h5py.Dataset):
+                units = obj.attrs.get("units", "")
+                print(f"  /{name}  {obj.shape} {obj.dtype}" + (f"  [{units}]" if units else ""))
+
+        f.visititems(show)
+    for name in run.calibrations:
+        print(f"  calibration {name}")
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="daq", description="hexdaq: acquisition and calibration of parallel robots"
+    )
+    p.add_argument(
+        "-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)"
+    )
+    p.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser("synth", help="write a synthetic campaign of the simulated rig (no I/O)")
+    s.add_argument("out", metavar="OUT.h5")
+    s.add_argument("--model", required=True, metavar="GEOMETRY.toml", help="nominal geometry")
+    s.add_argument("--postures", type=int, default=100, metavar="N")
+    s.add_argument("--seed", type=int, default=1, metavar="S")
+    s.add_argument(
+        "--errors",
+        choices=("table1", "none"),
+        default="table1",
+        help="true-rig errors: Table-I-like (default) or none",
+    )
+    s.set_defaults(func=cmd_synth)
+
+    s = sub.add_parser("identify", help="identify the geometric parameters from a run file")
+    s.add_argument("run", metavar="RUN.h5")
+    s.add_argument(
+        "--model",
+        metavar="NOMINAL.toml",
+        help="nominal geometry (default: the run's /model/nominal)",
+    )
+    s.add_argument("--out-model", metavar="OUT.toml", help="write the identified geometry")
+    s.add_argument("--json", metavar="OUT.json", help="write the summary as JSON (SI units)")
+    s.add_argument(
+        "--holdout", type=float, default=0.0, metavar="F", help="fraction of postures held out"
+    )
+    s.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the hold-out split")
+    s.add_argument("--method", choices=("fk", "ik-residual"), default="fk")
+    s.add_argument(
+        "--fix", metavar="NAME,...", help="parameters held at nominal (wildcards: chain*.l)"
+    )
+    s.add_argument(
+        "--loss",
+        choices=("linear", "soft_l1", "huber", "cauchy", "arctan"),
+        default="linear",
+        help="robust loss (default linear)",
+    )
+    s.add_argument(
+        "--save", action="store_true", help="store the results in the run file under /calibration/"
+    )
+    s.add_argument("--no-parameters", action="store_true", help="leave the parameter table out")
+    s.set_defaults(func=cmd_identify)
+
+    s = sub.add_parser("inspect", help="summarise a run file")
+    s.add_argument("run", metavar="RUN.h5")
+    s.set_defaults(func=cmd_inspect)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    level = (
+        logging.WARNING
+        if args.quiet
+        else (
+            logging.INFO
+            if args.verbose == 1
+            else logging.DEBUG
+            if args.verbose > 1
+            else logging.WARNING
+        )
+    )
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return int(args.func(args))
+    except InputError as exc:
+        print(f"daq: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("daq: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

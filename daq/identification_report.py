@@ -1,0 +1,131 @@
+"""`daq identify`: from a run file to identified parameters, Table I and a JSON summary.
+
+This module assembles the figures (pure data); `daq.tables` renders them for a person.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import numpy as np
+
+from calib import Geometry, IdentifyOptions, identify
+from calib.evaluation import Comparison, compare, split_holdout
+from calib.identification import IdentificationResult
+from calib.statistics import COMPONENTS, ErrorStats
+from daq.runfile import RunData
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class IdentifyReport:
+    """Everything `daq identify` shows and writes."""
+
+    run: RunData
+    result: IdentificationResult
+    train: Comparison
+    holdout: Comparison | None
+    n_invalid: int
+    n_holdout: int
+
+    def summary(self) -> dict[str, Any]:
+        """The JSON document (m and rad; intervals [low, high]; NaN written as null)."""
+        r = self.result
+        out: dict[str, Any] = {
+            "run": str(self.run.path),
+            "method": r.method,
+            "n_input": r.n_input + self.n_holdout,
+            "n_invalid": self.n_invalid,
+            "n_nonfinite": r.n_nonfinite,
+            "n_unassemblable": r.n_unassemblable,
+            "n_postures": r.n_used,
+            "n_holdout": self.n_holdout,
+            **_stats("before", self.train.before),
+            **_stats("after", self.train.after),
+        }
+        if self.holdout is not None:
+            out.update(
+                {f"holdout_{k}": v for k, v in _stats("before", self.holdout.before).items()}
+            )
+            out.update({f"holdout_{k}": v for k, v in _stats("after", self.holdout.after).items()})
+        ident = r.identifiability
+        out.update(
+            {
+                "success": r.success,
+                "message": r.message,
+                "iterations": r.n_iterations,
+                "function_evaluations": r.nfev,
+                "cost_history": list(r.cost_history),
+                "sigma2": r.sigma2,
+                "singular_values": [float(s) for s in ident.singular_values],
+                "condition_number": ident.condition_number,
+                "rank": ident.rank,
+                "n_free": ident.n_free,
+                "observability_o1": ident.observability_o1,
+                "weak_directions": [
+                    {"singular_value": w.singular_value, "loadings": dict(w.loadings)}
+                    for w in ident.weak
+                ],
+                "strongly_correlated": [
+                    {"a": a, "b": b, "correlation": c} for a, b, c in r.strongly_correlated()[:20]
+                ],
+                "parameter_std": {
+                    n: _num(s) for n, s, f in zip(r.names, r.std, r.free, strict=True) if f
+                },
+                "parameters": {
+                    n: {
+                        "nominal": float(p0),
+                        "identified": float(p1),
+                        "change": float(p1 - p0),
+                        "std": _num(s),
+                        "free": bool(f),
+                    }
+                    for n, p0, p1, s, f in zip(
+                        r.names, r.p_nominal, r.p_identified, r.std, r.free, strict=True
+                    )
+                },
+                "elapsed_s": r.elapsed_s,
+            }
+        )
+        if self.run.truth is not None:
+            out["truth_available"] = True
+        return out
+
+
+def _num(v: float) -> float | None:
+    return None if not math.isfinite(v) else float(v)
+
+
+def _stats(tag: str, s: ErrorStats) -> dict[str, Any]:
+    def comp(v: np.ndarray) -> dict[str, float | None]:
+        return {c: _num(x) for c, x in zip(COMPONENTS, v, strict=True)}
+
+    return {
+        f"rms_{tag}": comp(s.rms),
+        f"mean_{tag}": comp(s.mean),
+        f"ci95_{tag}": {
+            c: [_num(lo), _num(hi)]
+            for c, lo, hi in zip(COMPONENTS, s.ci_low, s.ci_high, strict=True)
+        },
+    }
+
+
+def run_identification(
+    run: RunData,
+    nominal: Geometry | None = None,
+    *,
+    holdout: float = 0.0,
+    seed: int = 0,
+    options: IdentifyOptions | None = None,
+) -> IdentifyReport:
+    """Identify from the valid, finite rows of `run`; a seeded fraction is held out for checking."""
+    nominal = nominal or run.nominal
+    valid_rows = np.flatnonzero(run.valid)
+    n_invalid = len(run.valid) - len(valid_rows)
+    m = run.measurements.subset(valid_rows)
+    train_idx, hold_idx = split_holdout(len(m), holdout, seed)
+    result = identify(nominal, m.subset(train_idx), options)
+    train = compare(nominal, result.identified, m.subset(train_idx[result.used_rows]))
+    hold = compare(nominal, result.identified, m.subset(hold_idx)) if len(hold_idx) else None
+    return IdentifyReport(run, result, train, hold, n_invalid, len(hold_idx))

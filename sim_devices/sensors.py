@@ -1,0 +1,88 @@
+"""Sensor models of the rig: how a true quantity becomes the number a sensor delivers.
+
+Each model is a pure function of the true value, a random generator and its settings, with the
+resolutions of the rig's sensor table: slider encoders at 4 um a count, a servo inclinometer whose
+output is S sin(angle) + bias sampled by a 16-bit ADC over +/-5 V, a rotary encoder of 128000
+counts a revolution, an LVDT panel meter showing 5 um digits. `decode_*` are the ideal inverse
+conversions used by synthetic campaigns, which have no drivers in between.
+
+Not modelled here: counter wrap-around, frame timing, the ADC's integral non-linearity.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+G_INCLINOMETER = 10.0  # V per g of the LCF-2000 at +/-30 deg full scale (S = 5 V / sin 30 deg)
+
+
+@dataclasses.dataclass(frozen=True)
+class SensorModel:
+    """Resolutions and noise of the rig's sensors (SI units)."""
+
+    slider_count: float = 4e-6
+    servo_error: float = 15e-6
+    slider_jitter: float = 1.0e-6
+    lvdt_digit: float = 5e-6
+    lvdt_noise: float = 2e-6
+    incl_scale: float = G_INCLINOMETER
+    incl_bias: float = 0.0
+    incl_noise_v: float = 100e-6
+    adc_bits: int = 16
+    adc_range_v: float = 5.0
+    rotary_counts: int = 128000
+    rotary_noise: float = 0.0
+
+    @property
+    def adc_lsb(self) -> float:
+        return 2.0 * self.adc_range_v / 2**self.adc_bits
+
+
+def quantize(x: np.ndarray, step: float) -> np.ndarray:
+    return np.round(np.asarray(x) / step) * step
+
+
+def slider_reading(actual: np.ndarray, s: SensorModel, rng: np.random.Generator) -> np.ndarray:
+    """Encoder reading of the actual slider positions: jitter, then whole counts."""
+    return quantize(actual + rng.normal(0.0, s.slider_jitter, np.shape(actual)), s.slider_count)
+
+
+def servo_position(command: np.ndarray, s: SensorModel, rng: np.random.Generator) -> np.ndarray:
+    """Where a settled servo axis actually stands: the command plus its control error."""
+    return command + rng.normal(0.0, s.servo_error, np.shape(command))
+
+
+def lvdt_reading(length: np.ndarray, s: SensorModel, rng: np.random.Generator) -> np.ndarray:
+    """Panel meter reading of the LVDT displacement, in its 5 um digits."""
+    return quantize(length + rng.normal(0.0, s.lvdt_noise, np.shape(length)), s.lvdt_digit)
+
+
+def inclinometer_code(angle: np.ndarray, s: SensorModel, rng: np.random.Generator) -> np.ndarray:
+    """ADC code of an inclination: S sin(angle) + bias + noise, clipped and quantized."""
+    volts = (
+        s.incl_scale * np.sin(angle)
+        + s.incl_bias
+        + rng.normal(0.0, s.incl_noise_v, np.shape(angle))
+    )
+    half = 2 ** (s.adc_bits - 1)
+    return np.clip(np.round(volts / s.adc_lsb), -half, half - 1).astype(np.int64)
+
+
+def decode_inclinometer(code: np.ndarray, s: SensorModel) -> np.ndarray:
+    """Angle of an ADC code by the sine law, with the sensor's calibrated scale and bias."""
+    return np.arcsin(
+        np.clip((np.asarray(code) * s.adc_lsb - s.incl_bias) / s.incl_scale, -1.0, 1.0)
+    )
+
+
+def rotary_count(angle: np.ndarray, s: SensorModel, rng: np.random.Generator) -> np.ndarray:
+    """Whole counts of the rotary encoder for an angle (no wrap: see the counter models)."""
+    noisy = angle + rng.normal(0.0, s.rotary_noise, np.shape(angle)) if s.rotary_noise else angle
+    return np.round(np.asarray(noisy) * s.rotary_counts / (2.0 * math.pi)).astype(np.int64)
+
+
+def decode_rotary(count: np.ndarray, s: SensorModel) -> np.ndarray:
+    return np.asarray(count) * (2.0 * math.pi / s.rotary_counts)
