@@ -336,9 +336,8 @@ def identify(
     """Identify the geometry from measurements `m`, starting from `nominal`.
 
     Rows with any non-finite reading are left out and counted (`n_nonfinite`), and so are rows
-    that cannot be assembled for the nominal geometry (`n_unassemblable`). With
-    `estimate_noise`, a first solve's residuals give each sensor's actual noise (variance
-    components), and the final solve, again from the nominal, is weighted by it. Raises
+    that cannot be assembled for the nominal geometry or whose slider readings lie more than
+    1 cm outside the stroke (`n_unassemblable`). Raises
     IdentificationError when fewer equations remain than free parameters.
     """
     opt = options or IdentifyOptions()
@@ -360,13 +359,14 @@ def identify(
         upper = np.asarray(opt.upper, dtype=float)
     guess = _start_poses(nominal, mu)
 
+    plausible = _within_stroke(nominal, mu.joints)
     if opt.method == "fk":
         fk0 = forward_kinematics(nominal, mu.joints, guess)
-        ok = fk0.converged
+        ok = fk0.converged & plausible
         poses0 = fk0.poses[ok]
     else:
         tilt0 = np.column_stack([measured_pose4(nominal, mu)[:, :3], guess[:, 3:5], mu.phi])
-        ok = np.all(np.isfinite(inverse_kinematics(nominal, tilt0)), axis=1)
+        ok = np.all(np.isfinite(inverse_kinematics(nominal, tilt0)), axis=1) & plausible
         poses0 = tilt0[ok]
     n_unassemblable = int(np.sum(~ok))
     rows, mu = rows[ok], mu.subset(ok)
@@ -470,8 +470,20 @@ def _solve(
         xtol=opt.xtol,
         gtol=opt.gtol,
         tr_solver=tr_solver,
+        # lsmr's default 1e-6 tolerances give Gauss-Newton steps too rough for this conditioning
+        **({"tr_options": {"atol": 1e-10, "btol": 1e-10}} if tr_solver == "lsmr" else {}),
     )
     return problem, sol
+
+
+STROKE_TOLERANCE = 0.01  # m: a reading this far outside a slider's stroke cannot be real
+
+
+def _within_stroke(g: Geometry, joints: np.ndarray) -> np.ndarray:
+    """Rows (N,) whose slider readings lie inside the strokes (NaN limits count as open)."""
+    lo = np.where(np.isfinite(g.stroke[:, 0]), g.stroke[:, 0] - STROKE_TOLERANCE, -np.inf)
+    hi = np.where(np.isfinite(g.stroke[:, 1]), g.stroke[:, 1] + STROKE_TOLERANCE, np.inf)
+    return np.all((joints >= lo) & (joints <= hi), axis=1)
 
 
 def _check_count(n: int, per_posture: int, nf: int) -> None:

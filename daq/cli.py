@@ -12,14 +12,14 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-import logging  # noqa: E402
-import sys  # noqa: E402
-from collections.abc import Sequence  # noqa: E402
-from pathlib import Path  # noqa: E402
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Sequence
+from pathlib import Path
 
-from calib.errors import IdentificationError, InputError  # noqa: E402
+from calib.errors import IdentificationError, InputError
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_FAULT, EXIT_INTERRUPTED = 0, 2, 3, 130
 log = logging.getLogger("daq")
@@ -86,7 +86,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     except IdentificationError as exc:
         raise InputError(str(args.run), "/postures", str(exc)) from None
     summary = report.summary()
-    console = Console(highlight=False, width=max(Console().width, 110))
+    console = Console(highlight=False, width=max(Console().width, 132))
     if not args.quiet:
         print_report(report, console, parameters=not args.no_parameters)
     if args.out_model:
@@ -138,16 +138,31 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument(
+        "-v",
+        "--verbose",
+        action="count",
+        default=argparse.SUPPRESS,
+        help="more log output (-vv for debug)",
+    )
+    common.add_argument(
+        "-q",
+        "--quiet",
+        action="store_true",
+        default=argparse.SUPPRESS,
+        help="print only results and errors",
+    )
     p = argparse.ArgumentParser(
-        prog="daq", description="hexdaq: acquisition and calibration of parallel robots"
+        prog="daq",
+        description="hexdaq: acquisition and calibration of parallel robots",
+        parents=[common],
     )
-    p.add_argument(
-        "-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)"
-    )
-    p.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    s = sub.add_parser("synth", help="write a synthetic campaign of the simulated rig (no I/O)")
+    s = sub.add_parser(
+        "synth", parents=[common], help="write a synthetic campaign of the simulated rig (no I/O)"
+    )
     s.add_argument("out", metavar="OUT.h5")
     s.add_argument("--model", required=True, metavar="GEOMETRY.toml", help="nominal geometry")
     s.add_argument("--postures", type=int, default=100, metavar="N")
@@ -160,7 +175,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.set_defaults(func=cmd_synth)
 
-    s = sub.add_parser("identify", help="identify the geometric parameters from a run file")
+    s = sub.add_parser(
+        "identify", parents=[common], help="identify the geometric parameters from a run file"
+    )
     s.add_argument("run", metavar="RUN.h5")
     s.add_argument(
         "--model",
@@ -189,7 +206,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-parameters", action="store_true", help="leave the parameter table out")
     s.set_defaults(func=cmd_identify)
 
-    s = sub.add_parser("inspect", help="summarise a run file")
+    s = sub.add_parser("inspect", parents=[common], help="summarise a run file")
     s.add_argument("run", metavar="RUN.h5")
     s.set_defaults(func=cmd_inspect)
     return p
@@ -198,17 +215,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    level = (
-        logging.WARNING
-        if args.quiet
-        else (
-            logging.INFO
-            if args.verbose == 1
-            else logging.DEBUG
-            if args.verbose > 1
-            else logging.WARNING
-        )
-    )
+    args.verbose = getattr(args, "verbose", 0)
+    args.quiet = getattr(args, "quiet", False)
+    level = logging.DEBUG if args.verbose > 1 else logging.INFO if args.verbose else logging.WARNING
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args))

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from calib import Geometry, IdentifyOptions, identify
+from calib import Geometry, IdentifyOptions, ParameterSpace, identify
 from calib.evaluation import Comparison, compare, split_holdout
 from calib.identification import IdentificationResult
 from calib.statistics import COMPONENTS, ErrorStats
@@ -58,6 +58,7 @@ class IdentifyReport:
                 "function_evaluations": r.nfev,
                 "cost_history": list(r.cost_history),
                 "sigma2": r.sigma2,
+                "residual_ratio": [float(v) for v in r.residual_ratio],
                 "singular_values": [float(s) for s in ident.singular_values],
                 "condition_number": ident.condition_number,
                 "rank": ident.rank,
@@ -88,9 +89,17 @@ class IdentifyReport:
                 "elapsed_s": r.elapsed_s,
             }
         )
-        if self.run.truth is not None:
-            out["truth_available"] = True
+        truth = self.true_vector()
+        if truth is not None:
+            for n, t in zip(r.names, truth, strict=True):
+                out["parameters"][n]["true"] = float(t)
         return out
+
+    def true_vector(self) -> np.ndarray | None:
+        """The true parameters of a simulated run in the identification's charts, else None."""
+        if self.run.truth is None:
+            return None
+        return ParameterSpace(self.result.nominal).to_vector(self.run.truth)
 
 
 def _num(v: float) -> float | None:

@@ -188,9 +188,9 @@ def read_run(path: str | Path) -> RunData:
 def save_calibration(path: str | Path, summary: dict[str, Any], identified: Geometry) -> str:
     """Append an identification result under /calibration/NNN; returns the group's name.
 
-    The group holds `identified` (geometry TOML), `summary` (the JSON document of `daq identify
-    --json`), and the parameter table as datasets names, nominal, identified, std, free. The
-    group's attributes give method, created, n_postures, rms_after_* for quick looks.
+    The group holds `geometry` (the identified geometry TOML), `summary` (the JSON document of
+    `daq identify --json`), and the parameter table as datasets names, nominal, identified, std,
+    free, plus cost_history. The group's attributes give created, method and n_postures.
     """
     path = Path(path)
     with _open(path, "r+") as f:
@@ -202,7 +202,7 @@ def save_calibration(path: str | Path, summary: dict[str, Any], identified: Geom
         g.attrs["created"] = _now()
         g.attrs["method"] = summary.get("method", "")
         g.attrs["n_postures"] = summary.get("n_postures", 0)
-        g.create_dataset("identified", data=identified.dumps())
+        g.create_dataset("geometry", data=identified.dumps())
         g.create_dataset("summary", data=json.dumps(summary, indent=1))
         params = summary["parameters"]
         names = list(params)

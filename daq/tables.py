@@ -22,23 +22,33 @@ def _fmt(v: float, digits: int = 4) -> str:
     return "-" if not math.isfinite(v) else f"{v:.{digits}f}"
 
 
+TABLE_DIGITS = (4, 4, 4, 5)  # 0.1 um and 0.01 arcsec-ish: calibrated errors are micrometres
+
+
 def table_one(before: ErrorStats, after: ErrorStats, title: str) -> Table:
     """The paper's Table I: RMS, mean and the 95 % interval of the mean, before and after."""
     t = Table(title=title, title_justify="left")
-    t.add_column("")
-    t.add_column("")
+    t.add_column("", no_wrap=True, min_width=13)
+    t.add_column("", no_wrap=True, min_width=10)
     for head in ("x (mm)", "y (mm)", "z (mm)", "phi (deg)"):
-        t.add_column(head, justify="right")
+        t.add_column(head, justify="right", no_wrap=True)
     for label, attr in (("RMS", "rms"), ("MEAN", "mean")):
         for i, (row, s) in enumerate((("Nominal", before), ("Calibrated", after))):
             vals = getattr(s, attr) * TO_HUMAN
-            t.add_row(label if i == 0 else "", row, *(_fmt(v) for v in vals))
+            t.add_row(
+                label if i == 0 else "",
+                row,
+                *(_fmt(v, d) for v, d in zip(vals, TABLE_DIGITS, strict=True)),
+            )
     for i, (row, s) in enumerate((("Nominal", before), ("Calibrated", after))):
         lo, hi = s.ci_low * TO_HUMAN, s.ci_high * TO_HUMAN
         t.add_row(
-            "95 % INTERVAL FOR MEAN" if i == 0 else "",
+            "95 % INTERVAL" if i == 0 else "",
             row,
-            *(f"{_fmt(a)} to {_fmt(b)}" for a, b in zip(lo, hi, strict=True)),
+            *(
+                f"{_fmt(a, d)} to {_fmt(b, d)}"
+                for a, b, d in zip(lo, hi, TABLE_DIGITS, strict=True)
+            ),
         )
     return t
 
@@ -50,25 +60,25 @@ def _human(name: str, value: float) -> tuple[float, str]:
 
 
 def parameter_table(report: IdentifyReport) -> Table:
+    """Nominal, identified, change and std of every parameter; for a simulated run also the true
+    error of the estimate in standard deviations (z)."""
     r = report.result
+    truth = report.true_vector()
     t = Table(title="Parameters", title_justify="left")
-    for head, just in (
-        ("parameter", "left"),
-        ("unit", "left"),
-        ("nominal", "right"),
-        ("identified", "right"),
-        ("change", "right"),
-        ("std", "right"),
-        ("", "left"),
-    ):
-        t.add_column(head, justify=just)  # type: ignore[arg-type]
-    for name, p0, p1, s, free in zip(
-        r.names, r.p_nominal, r.p_identified, r.std, r.free, strict=True
-    ):
-        h0, unit = _human(name, p0)
-        h1, _ = _human(name, p1)
-        hs, _ = _human(name, s)
-        t.add_row(name, unit, _fmt(h0), _fmt(h1), _fmt(h1 - h0), _fmt(hs) if free else "fixed", "")
+    heads = ["parameter", "unit", "nominal", "identified", "change", "std"]
+    if truth is not None:
+        heads.append("(id - true) / std")
+    for head in heads:
+        t.add_column(head, justify="left" if head in ("parameter", "unit") else "right")
+    for i, name in enumerate(r.names):
+        h0, unit = _human(name, r.p_nominal[i])
+        h1, _ = _human(name, r.p_identified[i])
+        hs, _ = _human(name, r.std[i])
+        row = [name, unit, _fmt(h0), _fmt(h1), _fmt(h1 - h0), _fmt(hs) if r.free[i] else "fixed"]
+        if truth is not None:
+            z = (r.p_identified[i] - truth[i]) / r.std[i] if r.free[i] else float("nan")
+            row.append(_fmt(z, 2))
+        t.add_row(*row)
     return t
 
 
@@ -100,10 +110,11 @@ def print_report(report: IdentifyReport, console: Console, *, parameters: bool =
         f"{report.n_holdout} held out"
     )
     console.print(counts)
+    ratio = " ".join(f"{v:.2f}" for v in r.residual_ratio)
     console.print(
         f"method {r.method}: {r.message} after {r.n_iterations} iterations, "
         f"{r.nfev} function evaluations, {r.elapsed_s:.3f} s; cost "
-        f"{r.cost_history[0]:.4g} -> {r.cost_history[-1]:.4g}"
+        f"{r.cost_history[0]:.4g} -> {r.cost_history[-1]:.4g}; residual / assumed noise {ratio}"
     )
     console.print(
         table_one(
