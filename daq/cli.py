@@ -87,17 +87,20 @@ def cmd_identify(args: argparse.Namespace) -> int:
         raise InputError(str(args.run), "/postures", str(exc)) from None
     summary = report.summary()
     console = Console(highlight=False, width=max(Console().width, 132))
+    # files first: a reader that closes the pipe early must not cost the user the results
+    if args.out_model:
+        report.result.identified.save(args.out_model)
+    if args.json:
+        _write_text_atomic(Path(args.json), json.dumps(summary, indent=1))
+    saved = save_calibration(args.run, summary, report.result.identified) if args.save else None
     if not args.quiet:
         print_report(report, console, parameters=not args.no_parameters)
     if args.out_model:
-        report.result.identified.save(args.out_model)
         console.print(f"identified geometry written to {args.out_model}")
     if args.json:
-        _write_text_atomic(Path(args.json), json.dumps(summary, indent=1))
         console.print(f"summary written to {args.json}")
-    if args.save:
-        name = save_calibration(args.run, summary, report.result.identified)
-        console.print(f"results saved in {args.run}:/calibration/{name}")
+    if saved:
+        console.print(f"results saved in {args.run}:/calibration/{saved}")
     return EXIT_OK
 
 
@@ -227,6 +230,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("daq: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:  # output piped into a reader that stopped reading (head, less)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
 
 
 if __name__ == "__main__":
