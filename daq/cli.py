@@ -13,6 +13,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse
+import contextlib
 import json
 import logging
 import sys
@@ -140,6 +141,80 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_probe(args: argparse.Namespace) -> int:
+    import asyncio
+    import math
+
+    from rich.console import Console
+    from rich.table import Table
+
+    from daq.probe import probe
+    from daq.rigfile import load_rig
+
+    rig = load_rig(args.rig)
+    rows = asyncio.run(probe(rig, seconds=args.seconds))
+    healthy = all(r["valid"] and r["status"] == "ok" for r in rows)
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "rig": str(rig.path),
+                    "backend": rig.spec.backend,
+                    "healthy": healthy,
+                    "channels": rows,
+                },
+                indent=1,
+            )
+        )
+    else:
+        t = Table(title=f"{rig.path} ({rig.spec.backend})", title_justify="left")
+        for head in ("device", "driver", "channel", "value", "raw", "rate Hz", "status"):
+            t.add_column(head, justify="right" if head in ("value", "raw", "rate Hz") else "left")
+        for r in rows:
+            v = r["value"]
+            if v is None:
+                shown = "-"
+            elif r["unit"] == "rad":
+                shown = f"{math.degrees(v):.5f} deg"
+            else:
+                shown = f"{v * 1e3:.4f} mm"
+            t.add_row(
+                r["device"],
+                r["driver"],
+                r["channel"],
+                shown,
+                str(r["raw"]),
+                f"{r['rate_hz']:.1f}",
+                r["status"],
+            )
+        Console(highlight=False, width=max(Console().width, 100)).print(t)
+    return EXIT_OK if healthy else EXIT_FAULT
+
+
+def cmd_sim_serve(args: argparse.Namespace) -> int:
+    import asyncio
+    import signal
+
+    from daq.rigfile import load_rig
+    from daq.simulated import serve
+
+    rig = load_rig(args.rig)
+    out = Path(args.endpoints)
+    _writable_target(out, "--endpoints")
+
+    async def main() -> None:
+        loop = asyncio.get_running_loop()
+        task = asyncio.current_task()
+        assert task is not None
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, task.cancel)
+        await serve(rig, out)
+
+    with contextlib.suppress(asyncio.CancelledError):
+        asyncio.run(main())
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument(
@@ -208,6 +283,25 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--no-parameters", action="store_true", help="leave the parameter table out")
     s.set_defaults(func=cmd_identify)
+
+    s = sub.add_parser(
+        "probe", parents=[common], help="connect to a rig, show one reading per channel"
+    )
+    s.add_argument("rig", metavar="RIG.toml", help="a rig file, or a campaign file that holds one")
+    s.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    s.add_argument("--seconds", type=float, default=1.0, help="clock seconds to listen (default 1)")
+    s.set_defaults(func=cmd_probe)
+
+    s = sub.add_parser("sim", parents=[common], help="the simulated rig")
+    simsub = s.add_subparsers(dest="sim_command", required=True, metavar="SIMCOMMAND")
+    s = simsub.add_parser(
+        "serve", parents=[common], help="run the simulated rig behind a socketcand hub and a pty"
+    )
+    s.add_argument("rig", metavar="RIG.toml")
+    s.add_argument(
+        "--endpoints", required=True, metavar="FILE.json", help="where to publish the endpoints"
+    )
+    s.set_defaults(func=cmd_sim_serve)
 
     s = sub.add_parser("inspect", parents=[common], help="summarise a run file")
     s.add_argument("run", metavar="RUN.h5")

@@ -5,7 +5,12 @@ Everything else in `daq` works on run files and drivers and never sees the true 
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+import json
+import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -34,3 +39,142 @@ def synthesize_run(
         attrs={"source": "synth", "seed": seed, "sim_errors": errors},
     )
     return {"n_postures": n_postures, "n_valid": int(np.sum(camp.valid)), "seed": seed}
+
+
+# -- the simulated rig behind a rig file --------------------------------------------------------
+
+
+def sim_config(rig: Any) -> Any:
+    """The simulator's configuration from a rig file's [sim] table."""
+    from sim_devices.faults import Fault
+    from sim_devices.rig import Boards, Rates, SimConfig
+    from sim_devices.sensors import SensorModel
+
+    s = rig.spec.sim
+    dev = {d.driver: d.settings for d in rig.spec.devices.values()}
+    enc, rot, inc = (
+        dev.get("ds3002-encoder", {}),
+        dev.get("ds3001-rotary", {}),
+        dev.get("ds2002-inclinometer", {}),
+    )
+    bias = inc.get("bias_v", 0.0)
+    bias_ab = (
+        (bias.get("alpha", 0.0), bias.get("beta", 0.0)) if isinstance(bias, dict) else (bias, bias)
+    )
+    boards = Boards(
+        encoder_lines=enc.get("lines_per_rev", 625),
+        encoder_quadrature=enc.get("quadrature", 4),
+        lead_m=enc.get("lead_m", 0.010),
+        encoder_bits=enc.get("counter_bits", 32),
+        encoder_start_counts=s.encoder_start_counts,
+        rotary_lines=rot.get("lines_per_rev", 32000),
+        rotary_quadrature=rot.get("quadrature", 4),
+        rotary_bits=rot.get("counter_bits", 24),
+        rotary_start_counts=s.rotary_start_counts,
+        incl_bias_v=bias_ab,
+    )
+    sensors = SensorModel(
+        slider_jitter=s.noise.slider_jitter,
+        servo_error=s.noise.servo_error,
+        lvdt_noise=s.noise.lvdt_noise,
+        incl_noise_v=s.noise.incl_noise_v,
+    )
+    faults = tuple(Fault(**f.model_dump()) for f in s.faults)
+    return SimConfig(
+        seed=s.seed,
+        rates=Rates(**s.rates.model_dump()),
+        boards=boards,
+        sensors=sensors,
+        faults=faults,
+    )
+
+
+class InProcessSim:
+    """A simulated rig running as a task of this process, on a python-can virtual bus."""
+
+    def __init__(self, rig: Any, clock: Any, workdir: Path) -> None:
+        import numpy as np
+
+        from drivers.can_transport import CanTransport
+        from sim_devices import ErrorModel, true_geometry
+        from sim_devices.pty_meter import PtyPort
+        from sim_devices.rig import SimRig
+
+        s = rig.spec.sim
+        model = ErrorModel() if s.errors == "table1" else ErrorModel.none()
+        truth = true_geometry(rig.nominal, model, np.random.default_rng(s.seed))
+        self.rig = SimRig(rig.nominal, truth, sim_config(rig), clock)
+        self.channel = f"hexdaq-sim-{os.getpid()}-{id(self)}"
+        self.bus = CanTransport("sim-bus", {"interface": "virtual", "channel": self.channel}, clock)
+        self.meter_link = workdir / "lvdt.pty"
+        self.meter = PtyPort(self.meter_link)
+        self.task: asyncio.Task[None] | None = None
+
+    def endpoints(self) -> dict[str, Any]:
+        return {
+            "can": {"interface": "virtual", "channel": self.channel},
+            "serial": str(self.meter_link),
+        }
+
+    async def start(self) -> None:
+        from sim_devices.rig import BusPort, run_forever
+
+        await self.bus.open()
+        self.meter.open()
+        self.task = asyncio.get_running_loop().create_task(
+            run_forever(self.rig, BusPort(self.bus), self.meter)
+        )
+
+    async def stop(self) -> None:
+        if self.task is not None:
+            self.task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self.task
+        await self.bus.close()
+
+
+async def serve(rig: Any, endpoints_path: Path, *, ready: asyncio.Event | None = None) -> None:
+    """`daq sim serve`: the simulated rig in this process behind a socketcand hub on 127.0.0.1 and
+    a pty, named in an endpoints file (JSON) written once both are up, removed on exit."""
+    import numpy as np
+
+    from drivers.clock import ScaledClock
+    from sim_devices import ErrorModel, true_geometry
+    from sim_devices.pty_meter import PtyPort
+    from sim_devices.rig import SimRig, run_forever
+    from sim_devices.socketcand_hub import SocketcandHub
+
+    s = rig.spec.sim
+    clock = ScaledClock(s.speed)
+    model = ErrorModel() if s.errors == "table1" else ErrorModel.none()
+    truth = true_geometry(rig.nominal, model, np.random.default_rng(s.seed))
+    sim = SimRig(rig.nominal, truth, sim_config(rig), clock)
+    hub = SocketcandHub("127.0.0.1", 0)
+    await hub.start()
+    link = endpoints_path.with_name(endpoints_path.stem + ".lvdt.pty")
+    meter = PtyPort(link)
+    meter.open()
+    doc = {
+        "can": {
+            "interface": "socketcand",
+            "host": "127.0.0.1",
+            "port": hub.port,
+            "channel": "can0",
+        },
+        "serial": str(link.resolve(strict=False)),
+        "pid": os.getpid(),
+        "speed": s.speed,
+        "rig": str(rig.path),
+    }
+    tmp = endpoints_path.with_name(f".{endpoints_path.name}.tmp")
+    tmp.write_text(json.dumps(doc, indent=1))
+    tmp.replace(endpoints_path)
+    if ready is not None:
+        ready.set()
+    try:
+        await run_forever(sim, hub, meter)
+    finally:
+        await hub.close()
+        meter.close()
+        with contextlib.suppress(FileNotFoundError):
+            endpoints_path.unlink()

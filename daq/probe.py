@@ -1,0 +1,44 @@
+"""`daq probe`: connect to a rig and show one converted reading per channel with its raw value,
+rate and health - the first thing to run on a new rig."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from daq.rig_runtime import connect
+from daq.rigfile import Rig
+
+
+async def probe(rig: Rig, seconds: float = 1.0) -> list[dict[str, Any]]:
+    """Rows (device, channel, value, unit, raw, rate_hz, status, valid) after `seconds` of clock
+    time of listening."""
+    conn = await connect(rig)
+    try:
+        await conn.clock.sleep(seconds)
+        rows = []
+        for dev_name, driver in conn.drivers.items():
+            health = driver.health()
+            for ch in driver.channels:
+                r = driver.latest(ch)
+                unit = "rad" if ch in ("alpha", "beta", "phi") else "m"
+                rows.append(
+                    {
+                        "device": dev_name,
+                        "driver": conn.rig.spec.devices[dev_name].driver,
+                        "channel": ch,
+                        "value": None if r is None or not math.isfinite(r.value) else r.value,
+                        "unit": unit,
+                        "raw": None if r is None else r.raw,
+                        "rate_hz": round(health[ch]["rate_hz"], 1),
+                        "status": "no data"
+                        if r is None
+                        else (r.status if not r.valid else health[ch]["status"]),
+                        "valid": bool(r is not None and r.valid),
+                        "gaps": health[ch]["gaps"],
+                        "parse_errors": health[ch]["parse_errors"],
+                    }
+                )
+        return rows
+    finally:
+        await conn.close()

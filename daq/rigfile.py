@@ -1,0 +1,193 @@
+"""The rig file (TOML): the devices with their drivers and settings, the transports, and for the
+simulator the true rig's errors, noise, stream rates, speed and faults. Validated with pydantic;
+every problem is told in one line naming the file and the key.
+
+A campaign file may hold the same tables under `[rig]`-prefixed keys; `load_rig` accepts either.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from calib import Geometry, GeometryError, InputError
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class CanTransportSpec(Strict):
+    kind: Literal["can"] = "can"
+    interface: str = "virtual"
+    channel: str = "hexdaq"
+    host: str | None = None
+    port: int | None = None
+    options: dict[str, Any] = Field(default_factory=dict)
+
+    def bus_config(self) -> dict[str, Any]:
+        cfg: dict[str, Any] = {"interface": self.interface, "channel": self.channel, **self.options}
+        if self.host is not None:
+            cfg["host"] = self.host
+        if self.port is not None:
+            cfg["port"] = self.port
+        if self.interface == "slcan":
+            cfg.setdefault("sleep_after_open", 0)  # python-can sleeps 2 s by default
+        return cfg
+
+
+class SerialTransportSpec(Strict):
+    kind: Literal["serial"] = "serial"
+    port: str = "/dev/ttyUSB0"
+    baudrate: int = 9600
+
+
+class DeviceSpec(Strict):
+    driver: str
+    transport: str
+    settings: dict[str, Any] = Field(default_factory=dict)
+
+
+class RatesSpec(Strict):
+    tick_hz: float = 1000.0
+    pose_hz: float = 250.0
+    encoder_hz: float = 1000.0
+    rotary_hz: float = 1000.0
+    adc_hz: float = 1000.0
+    servo_hz: float = 100.0
+    meter_hz: float = 50.0
+
+    @model_validator(mode="after")
+    def _divides(self) -> RatesSpec:
+        for name, hz in self.model_dump().items():
+            if name == "tick_hz":
+                continue
+            k = self.tick_hz / hz if hz > 0 else math.inf
+            if not math.isfinite(k) or abs(k - round(k)) > 1e-9 or round(k) < 1:
+                raise ValueError(
+                    f"{name} = {hz} must be positive and divide tick_hz = {self.tick_hz}"
+                )
+        return self
+
+
+class NoiseSpec(Strict):
+    slider_jitter: float = 1.0e-6
+    servo_error: float = 15e-6
+    lvdt_noise: float = 2e-6
+    incl_noise_v: float = 100e-6
+
+
+class FaultSpec(Strict):
+    kind: Literal["drop", "stuck", "noise", "garble", "partial", "disconnect", "silence", "servo"]
+    target: Literal["encoder", "rotary", "adc", "servo", "meter", "bus"]
+    channel: int | None = None
+    start: float = 0.0
+    duration: float = math.inf
+    probability: float = Field(1.0, ge=0.0, le=1.0)
+    magnitude: float = 0.0
+
+
+class SimSpec(Strict):
+    seed: int = 1
+    speed: float = Field(1.0, gt=0.0)
+    errors: Literal["table1", "none"] = "table1"
+    rates: RatesSpec = Field(default_factory=RatesSpec)
+    noise: NoiseSpec = Field(default_factory=NoiseSpec)
+    encoder_start_counts: int = 0
+    rotary_start_counts: int = 0
+    faults: list[FaultSpec] = Field(default_factory=list)
+
+
+class RigSpec(Strict):
+    name: str = "rig"
+    geometry: str
+    backend: Literal["sim", "sim-process", "hardware"] = "sim"
+    transports: dict[str, CanTransportSpec | SerialTransportSpec]
+    devices: dict[str, DeviceSpec]
+    sim: SimSpec = Field(default_factory=SimSpec)
+
+    @field_validator("transports", mode="before")
+    @classmethod
+    def _kind(cls, v: Any) -> Any:
+        if isinstance(v, dict):
+            for name, t in v.items():
+                if isinstance(t, dict) and t.get("kind") not in ("can", "serial"):
+                    raise ValueError(
+                        f"{name}: kind must be 'can' or 'serial', got {t.get('kind')!r}"
+                    )
+        return v
+
+    @model_validator(mode="after")
+    def _references(self) -> RigSpec:
+        from drivers.registry import available, transport_kind
+
+        known = available()
+        for name, dev in self.devices.items():
+            if dev.driver not in known:
+                raise ValueError(
+                    f"devices.{name}.driver: unknown driver {dev.driver!r} "
+                    f"(known: {', '.join(sorted(known))})"
+                )
+            if dev.transport not in self.transports:
+                raise ValueError(f"devices.{name}.transport: no transport named {dev.transport!r}")
+            want = transport_kind(dev.driver)
+            if self.transports[dev.transport].kind != want:
+                raise ValueError(
+                    f"devices.{name}.transport: driver {dev.driver} needs a {want} transport"
+                )
+        return self
+
+
+class Rig:
+    """A validated rig file with its geometry loaded."""
+
+    def __init__(self, spec: RigSpec, path: Path, nominal: Geometry) -> None:
+        self.spec, self.path, self.nominal = spec, path, nominal
+
+
+def _loc(loc: tuple[Any, ...]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part + 1}]"
+        elif part in ("CanTransportSpec", "SerialTransportSpec") or str(part).startswith(
+            "function-"
+        ):
+            continue
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+def load_rig(path: str | Path) -> Rig:
+    """Read and validate a rig file (or a campaign file with a [rig] table)."""
+    path = Path(path)
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise InputError(str(path), "", f"cannot read: {exc.strerror or exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(str(path), "", f"not valid TOML: {exc}") from None
+    if "rig" in doc and isinstance(doc["rig"], dict) and "devices" not in doc:
+        doc = doc["rig"]
+    try:
+        spec = RigSpec.model_validate(doc)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        key = _loc(tuple(err["loc"]))
+        msg = err["msg"].removeprefix("Value error, ")
+        if ": " in msg and msg.split(": ", 1)[0].startswith(("devices.", "transports.")):
+            key, msg = msg.split(": ", 1)
+        if err["type"] == "extra_forbidden":
+            msg = "unknown key"
+        raise InputError(str(path), key or "(top level)", msg) from None
+    geo = (path.parent / spec.geometry).resolve()
+    try:
+        nominal = Geometry.load(geo)
+    except GeometryError as exc:
+        raise InputError(str(path), "geometry", str(exc)) from None
+    return Rig(spec, path, nominal)

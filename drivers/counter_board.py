@@ -1,0 +1,152 @@
+"""Incremental encoder counter boards (DS3002-like for the sliders, DS3001-like for the rotary
+encoder): counts to metres or radians, unwrapping every wrap of the board's counter.
+
+The board counts quadrature edges (4 per line) in a counter of `counter_bits` bits that wraps;
+each channel's frame carries the raw counter, a sequence number and a fault bit. Not modelled:
+index pulses and homing (the zero of each channel is a configured offset).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import can
+
+from drivers.base import DriverBase
+from drivers.can_transport import CanTransport
+from drivers.clock import Clock
+from drivers.conversions import unwrap
+from drivers.dbc import load_database
+
+
+class CounterBoard(DriverBase):
+    """Channels of a counter board; value = continuous count * scale + offset (SI units)."""
+
+    def __init__(
+        self,
+        name: str,
+        transport: CanTransport,
+        clock: Clock,
+        *,
+        channels: Sequence[str],
+        frames: Sequence[str],
+        scale: float,
+        offsets: Sequence[float] | None = None,
+        counter_bits: int = 32,
+        rate_hz: float = 1000.0,
+        stale_periods: float = 5.0,
+        max_step: float | None = None,
+    ) -> None:
+        if len(frames) != len(channels):
+            raise ValueError(f"{name}: {len(channels)} channels but {len(frames)} frames")
+        if not 1 <= counter_bits <= 32:
+            raise ValueError(f"{name}: counter_bits must lie in 1..32, got {counter_bits}")
+        super().__init__(
+            name,
+            tuple(channels),
+            clock,
+            period=1.0 / rate_hz,
+            stale_periods=stale_periods,
+            max_step=max_step,
+        )
+        db = load_database()
+        self._msgs = {
+            db.get_message_by_name(f).frame_id: (ch, db.get_message_by_name(f))
+            for ch, f in zip(channels, frames, strict=True)
+        }
+        self.scale = scale
+        self.offsets = dict(zip(channels, offsets or [0.0] * len(channels), strict=True))
+        self.counter_bits = counter_bits
+        self._total: dict[str, int | None] = dict.fromkeys(channels)
+        self._raw: dict[str, int | None] = dict.fromkeys(channels)
+        self.transport = transport
+        transport.subscribe(self._msgs.keys(), self)
+
+    def on_frame(self, msg: can.Message, t_clock: float, t_host: float) -> None:
+        ch, spec = self._msgs[msg.arbitration_id]
+        try:
+            sig = spec.decode(msg.data, scaling=False)
+        except Exception as exc:
+            self._parse_error(ch, f"{msg.data.hex()}: {exc}", t_clock, t_host)
+            return
+        raw = int(sig["COUNT"]) % (1 << self.counter_bits)
+        total = unwrap(self._total[ch], self._raw[ch], raw, self.counter_bits)
+        self._total[ch], self._raw[ch] = total, raw
+        fault = "board reports a counter fault" if sig["FAULT"] else None
+        self._sample(
+            ch,
+            total * self.scale + self.offsets[ch],
+            raw,
+            t_clock,
+            t_host,
+            seq=int(sig["SEQ"]),
+            fault=fault,
+        )
+
+    def on_transport_down(self, detail: str, t_clock: float, t_host: float) -> None:
+        super().on_transport_down(detail, t_clock, t_host)
+
+
+def slider_encoders(
+    name: str,
+    transport: CanTransport,
+    clock: Clock,
+    *,
+    lines_per_rev: int = 625,
+    quadrature: int = 4,
+    lead_m: float = 0.010,
+    counter_bits: int = 32,
+    rate_hz: float = 1000.0,
+    offsets_m: Sequence[float] | None = None,
+    channels: Sequence[str] | None = None,
+    stale_periods: float = 5.0,
+    max_step_m: float = 1e-3,
+) -> CounterBoard:
+    """The six slider channels: 625 lines x 4 = 2500 counts a revolution of a 10 mm lead screw,
+    4 um a count."""
+    chans = list(channels or [f"slider{i}" for i in range(1, 7)])
+    return CounterBoard(
+        name,
+        transport,
+        clock,
+        channels=chans,
+        frames=[f"ENC_CH{i}" for i in range(1, len(chans) + 1)],
+        scale=lead_m / (lines_per_rev * quadrature),
+        offsets=offsets_m,
+        counter_bits=counter_bits,
+        rate_hz=rate_hz,
+        stale_periods=stale_periods,
+        max_step=max_step_m,
+    )
+
+
+def rotary_encoder(
+    name: str,
+    transport: CanTransport,
+    clock: Clock,
+    *,
+    lines_per_rev: int = 32000,
+    quadrature: int = 4,
+    counter_bits: int = 24,
+    rate_hz: float = 1000.0,
+    offset_rad: float = 0.0,
+    channel: str = "phi",
+    stale_periods: float = 5.0,
+    max_step_rad: float = 0.01,
+) -> CounterBoard:
+    """The rotary encoder: 32000 lines x 4 = 128000 counts a revolution (10 arcsec) in a 24-bit
+    counter that wraps after 131 revolutions."""
+    return CounterBoard(
+        name,
+        transport,
+        clock,
+        channels=[channel],
+        frames=["ROT_CH1"],
+        scale=2.0 * math.pi / (lines_per_rev * quadrature),
+        offsets=[offset_rad],
+        counter_bits=counter_bits,
+        rate_hz=rate_hz,
+        stale_periods=stale_periods,
+        max_step=max_step_rad,
+    )

@@ -1,0 +1,98 @@
+"""The biaxial servo inclinometer on the ADC board: code to volts to angle by the sine law.
+
+The ADC frame carries two's-complement codes of CH1 (alpha), CH2 (beta) and CH3 (the LVDT panel
+meter's analog output, not used here), a sequence number and fault / over-range bits. Each axis
+has its own calibration: scale S (V/g) and bias (V). The linear decode is available only to show
+how wrong it is. Not modelled: cross-axis sensitivity, temperature drift of the bias.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+import can
+
+from drivers.base import DriverBase
+from drivers.can_transport import CanTransport
+from drivers.clock import Clock
+from drivers.conversions import inclination_from_code, inclination_linear
+from drivers.dbc import load_database
+
+
+class Inclinometer(DriverBase):
+    """Channels alpha and beta of a servo inclinometer read through a 16-bit ADC."""
+
+    def __init__(
+        self,
+        name: str,
+        transport: CanTransport,
+        clock: Clock,
+        *,
+        adc_bits: int = 16,
+        range_v: float = 5.0,
+        scale_v_per_g: Mapping[str, float] | float = 10.0,
+        bias_v: Mapping[str, float] | float = 0.0,
+        law: str = "sine",
+        rate_hz: float = 1000.0,
+        stale_periods: float = 5.0,
+        stuck_samples: int = 200,
+        max_step_rad: float = math.radians(0.5),
+        signals: Mapping[str, str] | None = None,
+    ) -> None:
+        if law not in ("sine", "linear"):
+            raise ValueError(f"{name}: law must be 'sine' or 'linear', got {law!r}")
+        self.signals = dict(signals or {"alpha": "CH1", "beta": "CH2"})
+        super().__init__(
+            name,
+            tuple(self.signals),
+            clock,
+            period=1.0 / rate_hz,
+            stale_periods=stale_periods,
+            stuck_samples=stuck_samples,
+            max_step=max_step_rad,
+        )
+        self.adc_bits, self.range_v, self.law = adc_bits, range_v, law
+        self.scale = {
+            ch: scale_v_per_g[ch] if isinstance(scale_v_per_g, Mapping) else scale_v_per_g
+            for ch in self.signals
+        }
+        self.bias = {
+            ch: bias_v[ch] if isinstance(bias_v, Mapping) else bias_v for ch in self.signals
+        }
+        self._spec = load_database().get_message_by_name("ADC_FRAME")
+        self.transport = transport
+        transport.subscribe([self._spec.frame_id], self)
+
+    def decode(self, ch: str, code: int) -> float:
+        if self.law == "linear":
+            return inclination_linear(
+                code, bits=self.adc_bits, range_v=self.range_v, bias_v=self.bias[ch]
+            )
+        return inclination_from_code(
+            code,
+            bits=self.adc_bits,
+            range_v=self.range_v,
+            scale_v_per_g=self.scale[ch],
+            bias_v=self.bias[ch],
+        )
+
+    def on_frame(self, msg: can.Message, t_clock: float, t_host: float) -> None:
+        try:
+            sig = self._spec.decode(msg.data, scaling=False)
+        except Exception as exc:
+            for ch in self.channels:
+                self._parse_error(ch, f"{msg.data.hex()}: {exc}", t_clock, t_host)
+            return
+        fault = (
+            "ADC board fault" if sig["FAULT"] else "ADC over-range" if sig["OVERRANGE"] else None
+        )
+        for ch, signal in self.signals.items():
+            code = int(sig[signal])
+            try:
+                angle = self.decode(ch, code)
+            except ValueError as exc:
+                angle, fault_ch = math.nan, str(exc)
+            else:
+                fault_ch = fault
+            self._sample(ch, angle, code, t_clock, t_host, seq=int(sig["SEQ"]), fault=fault_ch)

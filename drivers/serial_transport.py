@@ -1,0 +1,138 @@
+"""A serial line for asyncio drivers, built from pyserial: a pty, /dev/ttyUSB0, or any port URL.
+
+Reads are driven by the event loop (the port's file descriptor, no thread). When the peer goes
+away (EOF on a pty, EIO, a USB adapter pulled out) the transport reports it to its handler,
+closes, and tries to open the port again every `reconnect_period` clock seconds; the path is
+looked up afresh each time, so a simulator that publishes its pty through a symlink can come back
+on another pty. pyserial discards bytes that arrived before the port was opened.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import os
+import time
+from typing import Protocol
+
+import serial
+
+from drivers.clock import Clock
+from drivers.tap import RawRecord, Taps
+
+log = logging.getLogger(__name__)
+
+
+class ByteHandler(Protocol):
+    def on_bytes(self, data: bytes, t_clock: float, t_host: float) -> None: ...
+
+    def on_transport_down(self, detail: str, t_clock: float, t_host: float) -> None: ...
+
+    def on_transport_up(self, t_clock: float, t_host: float) -> None: ...
+
+
+class SerialTransport:
+    """One serial port, read by the event loop, reconnecting after failures."""
+
+    def __init__(
+        self,
+        name: str,
+        port: str,
+        clock: Clock,
+        baudrate: int = 9600,
+        reconnect_period: float = 0.5,
+    ) -> None:
+        self.name = name
+        self.port = port
+        self.clock = clock
+        self.baudrate = baudrate
+        self.reconnect_period = reconnect_period
+        self.taps = Taps(name)
+        self.handler: ByteHandler | None = None
+        self._ser: serial.Serial | None = None
+        self._reconnect: asyncio.Task[None] | None = None
+        self._closing = False
+        self.bytes_rx = 0
+        self.connected = False
+
+    def subscribe(self, handler: ByteHandler) -> None:
+        self.handler = handler
+
+    def _open_port(self) -> None:
+        ser = serial.Serial()
+        ser.port = os.path.realpath(self.port) if os.path.islink(self.port) else self.port
+        ser.baudrate = self.baudrate
+        ser.timeout = 0
+        ser.open()
+        self._ser = ser
+        asyncio.get_running_loop().add_reader(ser.fileno(), self._readable)
+        self.connected = True
+
+    async def open(self) -> None:
+        """Open the port; raises serial.SerialException (with pyserial's message) if it cannot."""
+        self._closing = False
+        self._open_port()
+
+    def _readable(self) -> None:
+        assert self._ser is not None
+        try:
+            data = os.read(self._ser.fileno(), 4096)
+        except OSError as exc:
+            self._lost(f"{type(exc).__name__}: {exc}")
+            return
+        if not data:
+            self._lost("end of file: the device went away")
+            return
+        self.bytes_rx += len(data)
+        t_host, t_clock = time.time(), self.clock.now()
+        if self.taps:
+            self.taps.emit(RawRecord(self.name, "serial", "rx", t_host, t_clock, data))
+        if self.handler is not None:
+            self.handler.on_bytes(data, t_clock, t_host)
+
+    def write(self, data: bytes) -> None:
+        if self._ser is None:
+            raise OSError(f"{self.name}: not connected")
+        self._ser.write(data)
+        if self.taps:
+            self.taps.emit(
+                RawRecord(self.name, "serial", "tx", time.time(), self.clock.now(), data)
+            )
+
+    def _drop(self) -> None:
+        if self._ser is not None:
+            with contextlib.suppress(Exception):
+                asyncio.get_running_loop().remove_reader(self._ser.fileno())
+            with contextlib.suppress(Exception):
+                self._ser.close()
+        self._ser = None
+        self.connected = False
+
+    def _lost(self, detail: str) -> None:
+        self._drop()
+        log.warning("serial transport %s lost: %s", self.name, detail)
+        if self.handler is not None:
+            self.handler.on_transport_down(detail, self.clock.now(), time.time())
+        if not self._closing and (self._reconnect is None or self._reconnect.done()):
+            self._reconnect = asyncio.get_running_loop().create_task(self._reconnect_loop())
+
+    async def _reconnect_loop(self) -> None:
+        while not self._closing:
+            await self.clock.sleep(self.reconnect_period)
+            try:
+                self._open_port()
+            except (OSError, serial.SerialException):
+                continue
+            log.info("serial transport %s reconnected", self.name)
+            if self.handler is not None:
+                self.handler.on_transport_up(self.clock.now(), time.time())
+            return
+
+    async def close(self) -> None:
+        self._closing = True
+        if self._reconnect is not None:
+            self._reconnect.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._reconnect
+        self._drop()
