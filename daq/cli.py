@@ -149,10 +149,12 @@ def cmd_probe(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     from daq.probe import probe
+    from daq.rig_runtime import read_endpoints
     from daq.rigfile import load_rig
 
     rig = load_rig(args.rig)
-    rows = asyncio.run(probe(rig, seconds=args.seconds))
+    endpoints = read_endpoints(args.endpoints) if args.endpoints else None
+    rows = asyncio.run(probe(rig, seconds=args.seconds, endpoints=endpoints))
     healthy = all(r["valid"] and r["status"] == "ok" for r in rows)
     if args.json:
         print(
@@ -290,6 +292,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("rig", metavar="RIG.toml", help="a rig file, or a campaign file that holds one")
     s.add_argument("--json", action="store_true", help="print JSON instead of a table")
     s.add_argument("--seconds", type=float, default=1.0, help="clock seconds to listen (default 1)")
+    s.add_argument("--endpoints", metavar="FILE.json", help="connect to a running `daq sim serve`")
     s.set_defaults(func=cmd_probe)
 
     s = sub.add_parser("sim", parents=[common], help="the simulated rig")

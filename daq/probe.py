@@ -10,10 +10,12 @@ from daq.rig_runtime import connect
 from daq.rigfile import Rig
 
 
-async def probe(rig: Rig, seconds: float = 1.0) -> list[dict[str, Any]]:
+async def probe(
+    rig: Rig, seconds: float = 1.0, endpoints: dict[str, Any] | None = None
+) -> list[dict[str, Any]]:
     """Rows (device, channel, value, unit, raw, rate_hz, status, valid) after `seconds` of clock
-    time of listening."""
-    conn = await connect(rig)
+    time of listening; `endpoints` connects to a running `daq sim serve` instead."""
+    conn = await connect(rig, endpoints=endpoints)
     try:
         await conn.clock.sleep(seconds)
         rows = []

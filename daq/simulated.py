@@ -161,7 +161,7 @@ async def serve(rig: Any, endpoints_path: Path, *, ready: asyncio.Event | None =
             "port": hub.port,
             "channel": "can0",
         },
-        "serial": str(link.resolve(strict=False)),
+        "serial": str(link.absolute()),
         "pid": os.getpid(),
         "speed": s.speed,
         "rig": str(rig.path),

@@ -72,6 +72,10 @@ class ChannelHealth:
     last_raw: Any = None
     same_raw: int = 0
     last_value: float | None = None
+    last_good: float | None = None
+    implausible: int = 0
+    consistent: int = 0
+    suspect: int = 0
     window_start: float | None = None
     window_samples: int = 0
     window_rate: float | None = None
@@ -145,13 +149,14 @@ class DriverBase:
         return q
 
     def latest(self, channel: str) -> Reading | None:
-        """The last reading of channel; marked invalid if the channel has gone stale since."""
+        """The last reading of channel; marked invalid if the channel has gone stale or lost its
+        transport since."""
         r = self._latest.get(channel)
         if r is None:
             return None
         h = self._health[channel]
-        if r.valid and h.status == "stale":
-            return dataclasses.replace(r, valid=False, status="stale")
+        if r.valid and h.status in ("stale", "disconnected"):
+            return dataclasses.replace(r, valid=False, status=h.status)
         return r
 
     def health(self) -> dict[str, dict[str, Any]]:
@@ -250,22 +255,50 @@ class DriverBase:
             if h.same_raw == self.stuck_samples:
                 self._emit(StuckValue(self.name, ch, t_clock, t_host, samples=h.same_raw))
             status = "fault"
-        if (
-            status == "ok"
-            and self.max_step is not None
-            and h.last_value is not None
-            and abs(value - h.last_value) > self.max_step
-        ):
-            self._emit(NoiseBurst(self.name, ch, t_clock, t_host, step=abs(value - h.last_value)))
+        was_suspect = h.suspect > 0
+        if status == "ok" and self.max_step is not None and not self._plausible(h, value):
+            if not was_suspect and h.suspect:
+                step = abs(value - (h.last_good or 0.0))
+                self._emit(NoiseBurst(self.name, ch, t_clock, t_host, step=step))
             status = "fault"
         h.last_value = value
         self._set_status(ch, status, t_clock, t_host)
         valid = status == "ok"
         if valid:
             h.valid_samples += 1
+            h.last_good = value
         r = Reading(self.name, ch, float(value), raw, t_clock, t_host, valid, status)
         self._publish(r)
         return r
+
+    REANCHOR = 5  # samples that must agree before a suspect channel is trusted again
+
+    def _plausible(self, h: ChannelHealth, value: float) -> bool:
+        """Step check against the last valid value.
+
+        A sample more than max_step away makes the channel suspect: it stays invalid until
+        REANCHOR samples in a row are plausible again (so a noise burst's samples that happen to
+        land near the truth are not let through), or until REANCHOR samples in a row agree with
+        each other at a new level (a real step, which is then accepted).
+        """
+        assert self.max_step is not None
+        if h.last_good is None:
+            return True
+        if abs(value - h.last_good) <= self.max_step:
+            h.consistent = 0
+            if h.suspect:
+                h.suspect -= 1
+            return h.suspect == 0
+        h.implausible += 1
+        if h.last_value is not None and abs(value - h.last_value) <= self.max_step:
+            h.consistent += 1
+        else:
+            h.consistent = 0
+        if h.consistent >= self.REANCHOR:
+            h.implausible = h.consistent = h.suspect = 0
+            return True
+        h.suspect = self.REANCHOR
+        return False
 
     def _parse_error(self, ch: str, text: str, t_clock: float, t_host: float) -> None:
         self._health[ch].parse_errors += 1

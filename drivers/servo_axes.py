@@ -1,6 +1,7 @@
 """Servo axes on CAN: target position commands out, status (actual position, in-position, fault)
 back. The driver's readings are the axes' reported actual positions; `in_position` says whether
-every axis has settled on its target, from fresh status frames only.
+every axis has settled on its target, from fresh status frames that echo the last command's
+sequence number (so a status sent before the command arrived cannot count).
 
 Not modelled here: trajectory generation (the sequencer plans, the servo controller moves), servo
 tuning parameters.
@@ -38,7 +39,8 @@ class ServoAxes(DriverBase):
         status = [db.get_message_by_name(f"SERVO_STATUS{i}") for i in range(1, n_axes + 1)]
         self._status = {m.frame_id: (ch, m) for ch, m in zip(channels, status, strict=True)}
         self._flags = {
-            ch: {"in_position": False, "fault": False, "enabled": False} for ch in channels
+            ch: {"in_position": False, "fault": False, "enabled": False, "cmd_seq": -1}
+            for ch in channels
         }
         self._seq = 0
         self.targets: list[float] | None = None
@@ -80,6 +82,7 @@ class ServoAxes(DriverBase):
             in_position=bool(sig["IN_POSITION"]),
             fault=bool(sig["FAULT"]),
             enabled=bool(sig["ENABLED"]),
+            cmd_seq=int(sig["CMD_SEQ"]),
         )
         self._sample(
             ch,
@@ -98,6 +101,8 @@ class ServoAxes(DriverBase):
             f = self._flags[ch]
             if r is None or not r.valid or not f["in_position"] or f["fault"] or not f["enabled"]:
                 return False
+            if self.targets is not None and f["cmd_seq"] != self._seq:
+                return False  # this status predates our last command
         return True
 
     def faults(self) -> list[str]:

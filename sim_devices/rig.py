@@ -128,6 +128,7 @@ class SimRig:
         self._seq: dict[str, int] = {}
         self._stuck: dict[tuple[str, int], int] = {}
         self._latched = [False] * 6
+        self._cmd_seq = [0] * 6
         r = config.rates
         names = ("pose", "encoder", "rotary", "adc", "servo", "meter")
         self._div = {name: r.divisor(getattr(r, f"{name}_hz")) for name in names}
@@ -136,6 +137,7 @@ class SimRig:
             dataclasses.replace(config.sensors, incl_bias=v) for v in b.incl_bias_v
         ]
         self.meter: PtyPort | None = None
+        self._update_pose()  # the true pose before the first frame
         self.frames_sent = 0
         self.commands_received = 0
 
@@ -155,7 +157,8 @@ class SimRig:
             self._latched[axis] = False
             st = dataclasses.replace(st, fault=False)
         st = dataclasses.replace(st, enabled=bool(sig["ENABLE"]))
-        if abs(float(sig["TARGET"]) - st.target) > 0:
+        self._cmd_seq[axis] = int(sig["SEQ"])
+        if abs(float(sig["TARGET"]) - st.target) > 1e-7:  # more than the command's resolution
             st = servo.retarget(st, float(sig["TARGET"]), self.cfg.servo, self.rng)
         self.axes[axis] = st
 
@@ -289,6 +292,7 @@ class SimRig:
                     "FAULT": int(st.fault),
                     "ENABLED": int(st.enabled),
                     "MOVING": moving,
+                    "CMD_SEQ": self._cmd_seq[i],
                 }
                 self._frame(spec, sig, f"servo{i}", out)
         if k % self._div["meter"] == 0 and self.meter is not None:

@@ -1,0 +1,129 @@
+"""Rig files: validation with precise messages, and bad configuration answered with exit 2."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from calib import InputError
+from daq.rigfile import load_rig
+from tests.conftest import ROOT
+
+RIG = ROOT / "examples" / "rig.toml"
+GOOD = RIG.read_text()
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "rig.toml"
+    p.write_text(
+        text.replace(
+            'geometry = "hexaslide.toml"', f'geometry = "{ROOT / "examples" / "hexaslide.toml"}"'
+        )
+    )
+    return p
+
+
+def daq(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "daq.cli", *args], capture_output=True, text=True, timeout=120
+    )
+
+
+def one_line(r: subprocess.CompletedProcess[str], *words: str) -> None:
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+
+
+def test_example_rig_loads() -> None:
+    rig = load_rig(RIG)
+    assert rig.spec.backend == "sim" and set(rig.spec.devices) == {
+        "sliders",
+        "rotary",
+        "inclinometer",
+        "lvdt",
+        "servo",
+    }
+    assert rig.nominal.L0 == 0.52
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "key", "words"),
+    [
+        (
+            'driver = "ds3002-encoder"',
+            'driver = "ds3003-encoder"',
+            "devices.sliders.driver",
+            "unknown driver 'ds3003-encoder'",
+        ),
+        (
+            'transport = "lvdt"',
+            'transport = "meter"',
+            "devices.lvdt.transport",
+            "no transport named 'meter'",
+        ),
+        ('backend = "sim"', 'backend = "simulated"', "backend", "'sim'"),
+        ("seed = 1", "sede = 1", "sim.sede", "unknown key"),
+        ("meter_hz = 50.0", "meter_hz = 33.0", "sim.rates", "divide tick_hz"),
+        (
+            'driver = "pml1000-lvdt"\ntransport = "lvdt"',
+            'driver = "pml1000-lvdt"\ntransport = "can"',
+            "devices.lvdt.transport",
+            "needs a serial transport",
+        ),
+    ],
+)
+def test_bad_rig_files(tmp_path: Path, old: str, new: str, key: str, words: str) -> None:
+    assert old in GOOD
+    p = write(tmp_path, GOOD.replace(old, new, 1))
+    with pytest.raises(InputError) as info:
+        load_rig(p)
+    assert info.value.key == key, str(info.value)
+    assert words in str(info.value)
+
+
+def test_cli_unknown_driver(tmp_path: Path) -> None:
+    p = write(tmp_path, GOOD.replace('driver = "ds3001-rotary"', 'driver = "bei-rotary"'))
+    one_line(daq("probe", str(p)), str(p), "devices.rotary.driver", "unknown driver 'bei-rotary'")
+    one_line(
+        daq("sim", "serve", str(p), "--endpoints", str(tmp_path / "e.json")),
+        "devices.rotary.driver",
+    )
+    assert not (tmp_path / "e.json").exists()
+
+
+def test_cli_missing_endpoint(tmp_path: Path) -> None:
+    ep = tmp_path / "endpoints.json"
+    ep.write_text(json.dumps({"serial": "/dev/null"}))
+    one_line(daq("probe", str(RIG), "--endpoints", str(ep)), str(ep), "can", "missing endpoint")
+
+
+def test_cli_port_that_does_not_exist(tmp_path: Path) -> None:
+    text = (
+        GOOD.replace('backend = "sim"', 'backend = "hardware"')
+        .replace('interface = "socketcand"', 'interface = "virtual"')
+        .replace("/dev/ttyUSB0", str(tmp_path / "ttyUSB9"))
+    )
+    p = write(tmp_path, text)
+    one_line(daq("probe", str(p)), str(p), "transports.lvdt.port", "does not exist")
+
+
+def test_cli_missing_rig_file(tmp_path: Path) -> None:
+    one_line(daq("probe", str(tmp_path / "none.toml")), "cannot read")
+
+
+def test_probe_in_process_sim() -> None:
+    r = daq("probe", str(RIG), "--json")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["healthy"] and doc["backend"] == "sim"
+    rows = {c["channel"]: c for c in doc["channels"]}
+    assert rows["slider1"]["rate_hz"] == pytest.approx(1000, rel=0.05)
+    assert rows["lvdt"]["rate_hz"] == pytest.approx(50, rel=0.1)
+    assert isinstance(rows["lvdt"]["raw"], str) and rows["lvdt"]["raw"][0] in "+-"
