@@ -65,6 +65,7 @@ class SerialTransport:
         ser.baudrate = self.baudrate
         ser.timeout = 0
         ser.open()
+        ser.reset_input_buffer()  # what waited before we listened is old (and often a partial line)
         self._ser = ser
         asyncio.get_running_loop().add_reader(ser.fileno(), self._readable)
         self.connected = True

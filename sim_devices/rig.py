@@ -138,6 +138,7 @@ class SimRig:
         ]
         self.meter: PtyPort | None = None
         self._update_pose()  # the true pose before the first frame
+        self._start = clock.now()
         self.frames_sent = 0
         self.commands_received = 0
 
@@ -329,10 +330,10 @@ class SimRig:
             meter.open()
         port.subscribe(list(self._cmd), self)
         dt = 1.0 / self.cfg.rates.tick_hz
-        start = self.clock.now() - self.t
+        self._start = self.clock.now() - self.t
         try:
             while True:
-                now = self.clock.now() - start
+                now = self.clock.now() - self._start
                 out: list[can.Message] = []
                 n = 0
                 while self.t + dt <= now and n < 200:
@@ -340,7 +341,7 @@ class SimRig:
                     n += 1
                 if n == 200:  # the host cannot keep up: drop the backlog rather than spiral
                     log.warning("simulated rig fell behind by %.3f s of clock time", now - self.t)
-                    start += now - self.t
+                    self._start += now - self.t
                 if out:
                     port.send_many(out)
                     self.frames_sent += len(out)
@@ -349,8 +350,13 @@ class SimRig:
             if meter is not None:
                 meter.close()
 
+    def now(self) -> float:
+        """The rig's time that corresponds to the clock's now (the rig's own `t` may lag it by
+        the ticks it has not caught up with yet)."""
+        return self.clock.now() - self._start
+
     def inject(self, fault: Fault) -> None:
-        """Add a fault while running; its start and duration are in the rig's clock time."""
+        """Add a fault while running; start and duration are in rig time (see `now`)."""
         self.faults.inject(fault)
 
 
