@@ -78,9 +78,10 @@ async def simulated_bench(
     tmp_path: Path,
     config: SimConfig | None = None,
     bus_config: dict[str, Any] | None = None,
+    clock: ScaledClock | None = None,
 ) -> AsyncIterator[Bench]:
     cfg = config or SimConfig()
-    clock = ScaledClock(1.0)
+    clock = clock or ScaledClock(1.0)
     nominal = hexaslide()
     truth = true_geometry(nominal, ErrorModel(), np.random.default_rng(cfg.seed))
     rig = SimRig(nominal, truth, cfg, clock)

@@ -207,3 +207,61 @@ async def test_same_bench_over_socketcan_vcan0(tmp_path) -> None:
         await asyncio.sleep(1.0)
         for d in bench.drivers.values():
             assert all(d.latest(ch).valid for ch in d.channels)
+
+
+async def test_clock_speed_factor_runs_the_rig_faster(tmp_path) -> None:
+    """At speed 3 the streams keep their rates in clock time and run three times as fast in host
+    time."""
+    import time
+
+    from drivers.clock import ScaledClock
+    from sim_devices.rig import Rates
+
+    fast = ScaledClock(3.0)
+    # one process carries rig and drivers here: streams at 250 Hz keep within its CPU at 3x
+    rates = Rates(
+        tick_hz=250,
+        pose_hz=250,
+        encoder_hz=250,
+        rotary_hz=250,
+        adc_hz=250,
+        servo_hz=50,
+        meter_hz=50,
+    )
+    async with simulated_bench(tmp_path, SimConfig(rates=rates), clock=fast) as bench:
+        t_host, t_clock = time.monotonic(), fast.now()
+        await asyncio.sleep(1.2)
+        host_s, clock_s = time.monotonic() - t_host, fast.now() - t_clock
+        assert clock_s == pytest.approx(3 * host_s, rel=0.02)
+        rate = bench.drivers["servo"].health()["axis1"]["rate_hz"]
+        assert rate == pytest.approx(50, rel=0.05)  # per clock second
+        rate = bench.drivers["sliders"].health()["slider1"]["rate_hz"]
+        assert rate == pytest.approx(250, rel=0.05)
+        assert bench.rig.t == pytest.approx(fast.now(), abs=0.1)
+
+
+def test_scheduled_faults_from_the_rig_file(tmp_path) -> None:
+    from daq.rigfile import load_rig
+    from daq.simulated import sim_config
+    from tests.conftest import ROOT
+
+    text = (
+        (ROOT / "examples" / "rig.toml")
+        .read_text()
+        .replace(
+            'geometry = "hexaslide.toml"', f'geometry = "{ROOT / "examples" / "hexaslide.toml"}"'
+        )
+    )
+    text += (
+        '\n[[sim.faults]]\nkind = "drop"\ntarget = "encoder"\n'
+        "start = 2.0\nduration = 1.0\nprobability = 0.05\n"
+    )
+    p = tmp_path / "rig.toml"
+    p.write_text(text)
+    cfg = sim_config(load_rig(p))
+    (f,) = cfg.faults
+    assert (f.kind, f.target, f.probability) == ("drop", "encoder", 0.05)
+    assert f.active(2.5) and not f.active(3.5) and not f.active(1.0)
+    assert (
+        cfg.rates.tick_hz == 1000 and cfg.boards.encoder_bits == 32 and cfg.boards.rotary_bits == 24
+    )
