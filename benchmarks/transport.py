@@ -13,15 +13,12 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import subprocess
-import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from daq.rig_runtime import connect, read_endpoints
+from daq.rig_runtime import connect
 from daq.rigfile import load_rig
 from drivers.events import SequenceGap, Stale
 
@@ -40,69 +37,45 @@ class Latency:
 
 
 async def run(seconds: float) -> None:
-    with tempfile.TemporaryDirectory() as tmp:
-        endpoints = Path(tmp) / "endpoints.json"
-        child = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "daq.cli",
-                "sim",
-                "serve",
-                str(ROOT / "examples" / "rig.toml"),
-                "--endpoints",
-                str(endpoints),
-            ],
-            stdin=subprocess.DEVNULL,
-        )
-        try:
-            while not endpoints.exists():
-                if child.poll() is not None:
-                    raise SystemExit("daq sim serve exited")
-                time.sleep(0.05)
-            rig = load_rig(ROOT / "examples" / "rig.toml")
-            conn = await connect(rig, endpoints=read_endpoints(endpoints))
-            drivers, bus = conn.drivers, conn.transports["can"]
-            lat = Latency()
-            bus.subscribe(None, lat)
-            queues = [d.events() for d in drivers.values()]
-            await asyncio.sleep(1.0)  # let the streams start
-            lat.values.clear()
-            rx0, t0 = bus.frames_rx, time.monotonic()
-            samples0 = {
-                (n, ch): h["samples"] for n, d in drivers.items() for ch, h in d.health().items()
-            }
-            events: list = []
-            for q in queues:
-                while not q.empty():
-                    q.get_nowait()
-            await asyncio.sleep(seconds)
-            dt = time.monotonic() - t0
-            for q in queues:
-                while not q.empty():
-                    events.append(q.get_nowait())
-            frames = bus.frames_rx - rx0
-            v = np.array(lat.values) * 1e3
-            print(
-                f"duration {dt:.1f} s; CAN frames received {frames} ({frames / dt:,.0f} frames/s)"
-            )
-            p50, p99 = np.percentile(v, [50, 99])
-            print(
-                f"latency hub -> driver: p50 {p50:.3f} ms, p99 {p99:.3f} ms, max {v.max():.3f} ms"
-            )
-            gaps = [e for e in events if isinstance(e, SequenceGap)]
-            stale = [e for e in events if isinstance(e, Stale)]
-            lost = sum(e.missed for e in gaps)
-            print(f"sequence gaps {len(gaps)} (frames lost {lost}), stale events {len(stale)}")
-            print(f"{'device':<14}{'channel':<10}{'rate Hz':>10}{'samples':>10}{'gaps':>6}")
-            for n, d in drivers.items():
-                for ch, h in d.health().items():
-                    k = h["samples"] - samples0[(n, ch)]
-                    print(f"{n:<14}{ch:<10}{k / dt:>10.1f}{k:>10}{h['gaps']:>6}")
-            await conn.close()
-        finally:
-            child.terminate()
-            child.wait(10)
+    rig = load_rig(ROOT / "examples" / "rig.toml")
+    rig.spec = rig.spec.model_copy(update={"backend": "sim-process"})  # daq sim serve, a child
+    conn = await connect(rig)
+    try:
+        drivers, bus = conn.drivers, conn.transports["can"]
+        lat = Latency()
+        bus.subscribe(None, lat)
+        queues = [d.events() for d in drivers.values()]
+        await asyncio.sleep(1.0)  # let the streams start
+        lat.values.clear()
+        rx0, t0 = bus.frames_rx, time.monotonic()
+        samples0 = {
+            (n, ch): h["samples"] for n, d in drivers.items() for ch, h in d.health().items()
+        }
+        for q in queues:
+            while not q.empty():
+                q.get_nowait()
+        await asyncio.sleep(seconds)
+        dt = time.monotonic() - t0
+        events: list = []
+        for q in queues:
+            while not q.empty():
+                events.append(q.get_nowait())
+        frames = bus.frames_rx - rx0
+        v = np.array(lat.values) * 1e3
+        print(f"duration {dt:.1f} s; CAN frames received {frames} ({frames / dt:,.0f} frames/s)")
+        p50, p99 = np.percentile(v, [50, 99])
+        print(f"latency hub -> driver: p50 {p50:.3f} ms, p99 {p99:.3f} ms, max {v.max():.3f} ms")
+        gaps = [e for e in events if isinstance(e, SequenceGap)]
+        stale = [e for e in events if isinstance(e, Stale)]
+        lost = sum(e.missed for e in gaps)
+        print(f"sequence gaps {len(gaps)} (frames lost {lost}), stale events {len(stale)}")
+        print(f"{'device':<14}{'channel':<10}{'rate Hz':>10}{'samples':>10}{'gaps':>6}")
+        for n, d in drivers.items():
+            for ch, h in d.health().items():
+                k = h["samples"] - samples0[(n, ch)]
+                print(f"{n:<14}{ch:<10}{k / dt:>10.1f}{k:>10}{h['gaps']:>6}")
+    finally:
+        await conn.close()
 
 
 def main() -> None:

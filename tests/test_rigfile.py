@@ -127,3 +127,21 @@ def test_probe_in_process_sim() -> None:
     assert rows["slider1"]["rate_hz"] == pytest.approx(1000, rel=0.05)
     assert rows["lvdt"]["rate_hz"] == pytest.approx(50, rel=0.1)
     assert isinstance(rows["lvdt"]["raw"], str) and rows["lvdt"]["raw"][0] in "+-"
+
+
+def test_a_campaign_file_holding_the_rig(tmp_path: Path) -> None:
+    lines = []
+    for line in GOOD.splitlines():
+        if line.startswith("[["):
+            line = "[[rig." + line[2:]
+        elif line.startswith("["):
+            line = "[rig." + line[1:]
+        lines.append(line)
+    body = "\n".join(lines).replace(
+        'geometry = "hexaslide.toml"', f'geometry = "{ROOT / "examples" / "hexaslide.toml"}"'
+    )
+    head, _, rest = body.partition("[rig.transports.can]")
+    campaign = tmp_path / "campaign.toml"
+    campaign.write_text("[postures]\ncount = 100\n\n[rig]\n" + head + "[rig.transports.can]" + rest)
+    rig = load_rig(campaign)
+    assert set(rig.spec.devices) == {"sliders", "rotary", "inclinometer", "lvdt", "servo"}
