@@ -105,11 +105,6 @@ def device_covariance_components(g: Geometry, m: Measurements, noise: SensorNois
     return out
 
 
-def device_covariance(g: Geometry, m: Measurements, noise: SensorNoise) -> np.ndarray:
-    """Covariance (N, 4, 4) of the measured [x, y, z, phi] from the readings' noise."""
-    return device_covariance_components(g, m, noise).sum(axis=0)
-
-
 def pose_error_components(
     g: Geometry, m: Measurements, jinv: np.ndarray, noise: SensorNoise
 ) -> np.ndarray:

@@ -21,20 +21,6 @@ class ErrorStats:
     ci_low: np.ndarray
     ci_high: np.ndarray
 
-    def as_dict(self) -> dict[str, dict[str, float] | dict[str, list[float]] | int]:
-        def comp(v: np.ndarray) -> dict[str, float]:
-            return {c: float(x) for c, x in zip(COMPONENTS, v, strict=True)}
-
-        return {
-            "n": self.n,
-            "rms": comp(self.rms),
-            "mean": comp(self.mean),
-            "ci95": {
-                c: [float(lo), float(hi)]
-                for c, lo, hi in zip(COMPONENTS, self.ci_low, self.ci_high, strict=True)
-            },
-        }
-
 
 def error_statistics(errors: np.ndarray, confidence: float = 0.95) -> ErrorStats:
     """Table I figures of pose errors (N, 4): mean +/- s t / sqrt(N), eq. (5) of the paper."""

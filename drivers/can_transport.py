@@ -19,7 +19,7 @@ import contextlib
 import logging
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from typing import Any, Protocol
 
 import can
@@ -171,6 +171,3 @@ class CanTransport:
             with contextlib.suppress(Exception):
                 self.bus.shutdown()
             self.bus = None
-
-
-Handler = Callable[[can.Message, float, float], None]

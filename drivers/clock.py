@@ -38,10 +38,6 @@ class ScaledClock:
     async def sleep(self, dt: float) -> None:
         await asyncio.sleep(max(dt, 0.0) / self.speed)
 
-    def host_delay(self, dt: float) -> float:
-        """Host seconds that last dt clock seconds."""
-        return dt / self.speed
-
 
 class RealClock(ScaledClock):
     """Real time: a ScaledClock of speed 1."""

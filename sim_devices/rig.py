@@ -183,9 +183,6 @@ class SimRig:
         L, a, b = device_readings(self.truth, self.pose[None, :3])
         self._readings = (float(L[0]), float(a[0]), float(b[0]))
 
-    def true_pose(self) -> np.ndarray:
-        return self.pose.copy()
-
     # -- frames --------------------------------------------------------------------------------
     def _next_seq(self, key: str) -> int:
         s = (self._seq.get(key, -1) + 1) % 256

@@ -229,15 +229,19 @@ async def test_clock_speed_factor_runs_the_rig_faster(tmp_path) -> None:
         meter_hz=50,
     )
     async with simulated_bench(tmp_path, SimConfig(rates=rates), clock=fast) as bench:
+        await asyncio.sleep(0.4)  # past the start-up
+        servo, sliders = bench.drivers["servo"], bench.drivers["sliders"]
+        n0, m0 = servo.health()["axis1"]["samples"], sliders.health()["slider1"]["samples"]
         t_host, t_clock = time.monotonic(), fast.now()
-        await asyncio.sleep(1.2)
+        await asyncio.sleep(1.0)
         host_s, clock_s = time.monotonic() - t_host, fast.now() - t_clock
         assert clock_s == pytest.approx(3 * host_s, rel=0.02)
-        rate = bench.drivers["servo"].health()["axis1"]["rate_hz"]
-        assert rate == pytest.approx(50, rel=0.05)  # per clock second
-        rate = bench.drivers["sliders"].health()["slider1"]["rate_hz"]
-        assert rate == pytest.approx(250, rel=0.05)
-        assert bench.rig.t == pytest.approx(fast.now(), abs=0.1)
+        # per clock second, the streams keep their configured rates
+        assert (servo.health()["axis1"]["samples"] - n0) / clock_s == pytest.approx(50, rel=0.05)
+        assert (sliders.health()["slider1"]["samples"] - m0) / clock_s == pytest.approx(
+            250, rel=0.05
+        )
+        assert bench.rig.now() - bench.rig.t < 0.1
 
 
 def test_scheduled_faults_from_the_rig_file(tmp_path) -> None:
