@@ -18,6 +18,7 @@ TRANSPORT_KIND = {
     "ds3001-rotary": "can",
     "ds2002-inclinometer": "can",
     "can-servo-axes": "can",
+    "ds2002-lvdt-analog": "can",
     "pml1000-lvdt": "serial",
 }
 

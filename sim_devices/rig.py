@@ -77,7 +77,7 @@ class Boards:
     rotary_bits: int = 24
     rotary_start_counts: int = 0
     incl_bias_v: tuple[float, float] = (0.0, 0.0)
-    lvdt_analog_v_per_m: float = 10.0 / 0.0127
+    lvdt_analog_v_per_m: float = 5.0 / 0.0127  # the meter's analog out, +/-5 V over +/-12.7 mm
 
     @property
     def metres_per_count(self) -> float:
@@ -260,8 +260,11 @@ class SimRig:
                     inclinometer_code(np.array(angle + self._noise("adc", ch)), model, self.rng)
                 )
                 codes.append(self._raw("adc", ch, code))
-            lv = np.clip(np.round(L * b.lvdt_analog_v_per_m / s.adc_lsb), -32768, 32767)
             half = 2 ** (s.adc_bits - 1)
+            analog = (
+                L + self.rng.normal(0.0, s.lvdt_noise) + self._noise("adc", 2)
+            ) * b.lvdt_analog_v_per_m
+            lv = self._raw("adc", 2, int(np.clip(np.round(analog / s.adc_lsb), -half, half - 1)))
             over = int(any(abs(c) >= half - 1 for c in codes))
             if self._dropped("adc"):
                 self._next_seq("adc")

@@ -18,6 +18,7 @@ from drivers.can_transport import CanTransport
 from drivers.clock import ScaledClock
 from drivers.counter_board import rotary_encoder, slider_encoders
 from drivers.inclinometer import Inclinometer
+from drivers.lvdt_analog import LvdtAnalog
 from drivers.panel_meter import PanelMeter
 from drivers.serial_transport import SerialTransport
 from drivers.servo_axes import ServoAxes
@@ -70,6 +71,7 @@ def driver_set(
         "inclinometer": Inclinometer("inclinometer", bus, clock, stale_periods=20),
         "lvdt": PanelMeter("lvdt", ser, clock),
         "servo": ServoAxes("servo", bus, clock),
+        "lvdt_analog": LvdtAnalog("lvdt_analog", bus, clock, stale_periods=20),
     }
 
 

@@ -134,7 +134,7 @@ def test_probe_against_a_running_serve(tmp_path: Path) -> None:
         )
         assert out.returncode == 0, out.stderr
         doc = json.loads(out.stdout)
-        assert doc["healthy"] and len(doc["channels"]) == 16
+        assert doc["healthy"] and len(doc["channels"]) == 17
         assert {c["channel"] for c in doc["channels"]} >= {
             "slider1",
             "phi",

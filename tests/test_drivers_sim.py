@@ -35,7 +35,14 @@ from tests.simrig import simulated_bench
 
 pytestmark = pytest.mark.slow
 
-TOL = {"sliders": 8e-6, "rotary": 6e-5, "inclinometer": 1.2e-4, "lvdt": 1.2e-5, "servo": 2e-7}
+TOL = {
+    "sliders": 8e-6,
+    "rotary": 6e-5,
+    "inclinometer": 1.2e-4,
+    "lvdt": 1.2e-5,
+    "servo": 2e-7,
+    "lvdt_analog": 1.2e-5,
+}
 
 
 def truth_of(bench, device: str, channel: str) -> float:

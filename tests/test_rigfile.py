@@ -48,6 +48,7 @@ def test_example_rig_loads() -> None:
         "rotary",
         "inclinometer",
         "lvdt",
+        "lvdt_analog",
         "servo",
     }
     assert rig.nominal.L0 == 0.52
@@ -144,4 +145,11 @@ def test_a_campaign_file_holding_the_rig(tmp_path: Path) -> None:
     campaign = tmp_path / "campaign.toml"
     campaign.write_text("[postures]\ncount = 100\n\n[rig]\n" + head + "[rig.transports.can]" + rest)
     rig = load_rig(campaign)
-    assert set(rig.spec.devices) == {"sliders", "rotary", "inclinometer", "lvdt", "servo"}
+    assert set(rig.spec.devices) == {
+        "sliders",
+        "rotary",
+        "inclinometer",
+        "lvdt",
+        "lvdt_analog",
+        "servo",
+    }
