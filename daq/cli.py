@@ -291,7 +291,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("rig", metavar="RIG.toml", help="a rig file, or a campaign file that holds one")
     s.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    s.add_argument("--seconds", type=float, default=1.0, help="clock seconds to listen (default 1)")
+    s.add_argument(
+        "--seconds", type=float, default=1.0, help="clock seconds to count samples over (default 1)"
+    )
     s.add_argument("--endpoints", metavar="FILE.json", help="connect to a running `daq sim serve`")
     s.set_defaults(func=cmd_probe)
 
