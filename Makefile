@@ -17,6 +17,7 @@ venv: $(STAMP)
 
 demo: $(STAMP)
 	mkdir -p $(OUT)
+	$(BIN)/daq probe examples/rig.toml
 	$(BIN)/daq synth $(OUT)/synth.h5 --model examples/hexaslide.toml --postures 100 --seed 1
 	$(BIN)/daq identify $(OUT)/synth.h5 --holdout 0.2 --seed 1 \
 		--json $(OUT)/identify.json --out-model $(OUT)/identified.toml

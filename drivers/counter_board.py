@@ -84,9 +84,6 @@ class CounterBoard(DriverBase):
             fault=fault,
         )
 
-    def on_transport_down(self, detail: str, t_clock: float, t_host: float) -> None:
-        super().on_transport_down(detail, t_clock, t_host)
-
 
 def slider_encoders(
     name: str,
