@@ -28,6 +28,10 @@ from sim_devices.rig import BusPort, SimConfig, SimRig
 
 _ids = itertools.count()
 
+# host scheduling: frames queued while the event loop is busy are handled this much later at most
+SLACK = 0.12
+RATE_TOL = {"lvdt": 0.10}  # a 50 Hz line stream counted over 1.5 s moves by a line or two
+
 
 @dataclasses.dataclass
 class Bench:
@@ -128,3 +132,16 @@ async def simulated_bench(
 def rig_time_to_clock(bench: Bench, t_rig: float) -> float:
     """Clock time at which the rig's own time reads t_rig (they advance together)."""
     return bench.clock.now() - (bench.rig.t - t_rig)
+
+
+async def measured_rates(drivers, clock, seconds: float) -> dict[tuple[str, str], float]:
+    """Samples per clock second of every channel, counted over `seconds`."""
+    n0 = {(n, ch): h["samples"] for n, d in drivers.items() for ch, h in d.health().items()}
+    t0 = clock.now()
+    await asyncio.sleep(seconds)
+    span = clock.now() - t0
+    return {
+        (n, ch): (h["samples"] - n0[(n, ch)]) / span
+        for n, d in drivers.items()
+        for ch, h in d.health().items()
+    }

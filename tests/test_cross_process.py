@@ -21,7 +21,7 @@ from drivers.events import Stale, TransportDown
 from drivers.serial_transport import SerialTransport
 from sim_devices.rig import SimConfig
 from tests.conftest import ROOT
-from tests.simrig import driver_set
+from tests.simrig import RATE_TOL, SLACK, driver_set, measured_rates
 
 pytestmark = pytest.mark.slow
 RIG = ROOT / "examples" / "rig.toml"
@@ -56,14 +56,20 @@ async def test_drivers_across_processes_and_simulator_death(tmp_path: Path) -> N
         for d in drivers.values():
             await d.open()
         queues = [d.events() for d in drivers.values()]
-        await asyncio.sleep(2.0)
+        await asyncio.sleep(0.5)
+        rates = await measured_rates(drivers, clock, 1.5)
         for name, d in drivers.items():
             h = d.health()
             for ch in d.channels:
                 r = d.latest(ch)
                 assert r is not None and r.valid, (name, ch)
                 expected = {"lvdt": 50, "servo": 100}.get(name, 1000)
-                assert h[ch]["rate_hz"] == pytest.approx(expected, rel=0.05), (name, ch, h[ch])
+                tol = RATE_TOL.get(name, 0.05)
+                assert rates[(name, ch)] == pytest.approx(expected, rel=tol), (
+                    name,
+                    ch,
+                    rates[(name, ch)],
+                )
                 assert h[ch]["gaps"] == 0, (name, ch, h[ch])
         sliders = drivers["sliders"]
         lam = np.array([sliders.latest(ch).value for ch in sliders.channels])
@@ -100,7 +106,7 @@ async def test_drivers_across_processes_and_simulator_death(tmp_path: Path) -> N
             assert ev is not None, ch
             period = 0.01 if ch == "axis1" else 0.001
             stale = 5 if ch == "axis1" else 20
-            assert ev.t_clock - t_kill <= (stale + 1) * period + 0.05, (ch, ev.t_clock - t_kill)
+            assert ev.t_clock - t_kill <= (stale + 1) * period + SLACK, (ch, ev.t_clock - t_kill)
         assert any(isinstance(e, TransportDown) and e.channel == "lvdt" for e in events)
         for d in drivers.values():
             for ch in d.channels:

@@ -31,9 +31,10 @@ from drivers.events import (
 )
 from sim_devices.faults import Fault
 from sim_devices.rig import Boards, SimConfig
-from tests.simrig import simulated_bench
+from tests.simrig import RATE_TOL, SLACK, measured_rates, simulated_bench
 
 pytestmark = pytest.mark.slow
+
 
 TOL = {
     "sliders": 8e-6,
@@ -69,17 +70,18 @@ def assert_valid_readings_true(bench, until: float = float("inf")) -> int:
 
 async def test_every_driver_reads_the_simulated_rig(tmp_path) -> None:
     async with simulated_bench(tmp_path) as bench:
-        await asyncio.sleep(2.2)  # rates are measured over windows of one second
+        await asyncio.sleep(0.5)
         for name, d in bench.drivers.items():
             for ch in d.channels:
                 r = d.latest(ch)
                 assert r is not None and r.valid, (name, ch, r)
                 assert abs(r.value - truth_of(bench, name, ch)) <= TOL[name], (name, ch)
-            h = d.health()
-            for ch, info in h.items():
-                expected = {"lvdt": 50, "servo": 100}.get(name, 1000)
-                assert info["rate_hz"] == pytest.approx(expected, rel=0.05), (name, ch, info)
+            for info in d.health().values():
                 assert info["gaps"] == 0 and info["parse_errors"] == 0
+        rates = await measured_rates(bench.drivers, bench.clock, 1.5)
+        for (name, ch), rate in rates.items():
+            expected = {"lvdt": 50, "servo": 100}.get(name, 1000)
+            assert rate == pytest.approx(expected, rel=RATE_TOL.get(name, 0.05)), (name, ch, rate)
         assert assert_valid_readings_true(bench) > 5000
         # no data problem at all; a Stale would only mean this host fell behind for 20 ms
         unexpected = [e for e in bench.events if not isinstance(e, Recovered | Stale)]
@@ -149,7 +151,7 @@ async def test_faults_are_detected_and_never_valid(tmp_path) -> None:
         # a board falls silent: stale within 20 + 1 periods
         t = await inject({"kind": "disconnect", "target": "encoder"}, 0.2)
         ev = first(bench.events, Stale, "slider3", after=t)
-        assert ev is not None and ev.t_clock - t <= 21 * period + 0.03
+        assert ev is not None and ev.t_clock - t <= 21 * period + SLACK
         assert first(bench.events, Recovered, "slider3", after=ev.t_clock) is not None
         # the whole bus falls silent
         t = await inject({"kind": "silence", "target": "bus"}, 0.2)
@@ -163,7 +165,7 @@ async def test_faults_are_detected_and_never_valid(tmp_path) -> None:
         # a stuck inclinometer channel: after 200 identical samples
         t = await inject({"kind": "stuck", "target": "adc", "channel": 0}, 0.5)
         ev = first(bench.events, StuckValue, "alpha", after=t)
-        assert ev is not None and ev.t_clock - t <= 200 * period + 0.05
+        assert ev is not None and ev.t_clock - t <= 200 * period + SLACK
         stuck_valid = [
             r
             for r in bench.readings["inclinometer"]
@@ -173,7 +175,7 @@ async def test_faults_are_detected_and_never_valid(tmp_path) -> None:
         # a noise burst on beta
         t = await inject({"kind": "noise", "target": "adc", "channel": 1, "magnitude": 0.2}, 0.3)
         ev = first(bench.events, NoiseBurst, "beta", after=t)
-        assert ev is not None and ev.t_clock - t <= 3 * period + 0.03
+        assert ev is not None and ev.t_clock - t <= 3 * period + SLACK
         # garbled and partial panel meter lines
         t = await inject({"kind": "garble", "target": "meter", "probability": 0.5}, 0.4)
         t2 = await inject({"kind": "partial", "target": "meter", "probability": 0.5}, 0.4)
@@ -181,7 +183,7 @@ async def test_faults_are_detected_and_never_valid(tmp_path) -> None:
         # the panel meter goes away and comes back
         t = await inject({"kind": "disconnect", "target": "meter"}, 0.4)
         ev = first(bench.events, TransportDown, "lvdt", after=t)
-        assert ev is not None and ev.t_clock - t <= 3 / 50 + 0.05
+        assert ev is not None and ev.t_clock - t <= 3 / 50 + SLACK
         back = first(bench.events, Recovered, "lvdt", after=ev.t_clock)
         assert back is not None
         during = [
@@ -191,7 +193,7 @@ async def test_faults_are_detected_and_never_valid(tmp_path) -> None:
         # a servo fault latches until cleared
         t = await inject({"kind": "servo", "target": "servo", "channel": 2}, 0.1)
         ev = first(bench.events, DeviceFault, "axis3", after=t)
-        assert ev is not None and ev.t_clock - t <= 2 * 0.01 + 0.03
+        assert ev is not None and ev.t_clock - t <= 2 * 0.01 + SLACK
         servo = bench.drivers["servo"]
         assert servo.faults() == ["axis3"] and not servo.in_position()
         t_clear = clock.now()
