@@ -38,5 +38,8 @@ async def test_raw_traffic_reaches_taps(tmp_path, caplog) -> None:
         data = b"".join(r.data for r in serial_records)
         assert serial_records and all(r.kind == "serial" for r in serial_records)
         assert data.count(b"\r\n") >= 20
-        # the transport kept going after the broken listener was removed
+        # the transport keeps going after the broken listener was removed
+        n = len(can_records)
+        await asyncio.sleep(0.2)
+        assert len(can_records) > n + 1000
         assert bench.drivers["sliders"].latest("slider1").valid
