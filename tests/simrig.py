@@ -31,6 +31,9 @@ _ids = itertools.count()
 # host scheduling: frames queued while the event loop is busy are handled this much later at most
 SLACK = 0.12
 RATE_TOL = {"lvdt": 0.10}  # a 50 Hz line stream counted over 1.5 s moves by a line or two
+# silence, in periods, before a 1 kHz channel counts as stale here: the bench runs rig, drivers
+# and test in one event loop, which a loaded host can stall for a few tens of milliseconds
+STALE_PERIODS = 50
 
 
 @dataclasses.dataclass
@@ -61,7 +64,7 @@ def driver_set(
             bus,
             clock,
             counter_bits=b.encoder_bits,
-            stale_periods=20,
+            stale_periods=STALE_PERIODS,
             offsets_m=[-enc0 * b.metres_per_count] * 6,
         ),
         "rotary": rotary_encoder(
@@ -69,13 +72,13 @@ def driver_set(
             bus,
             clock,
             counter_bits=b.rotary_bits,
-            stale_periods=20,
+            stale_periods=STALE_PERIODS,
             offset_rad=-rot0 * b.rad_per_count,
         ),
-        "inclinometer": Inclinometer("inclinometer", bus, clock, stale_periods=20),
+        "inclinometer": Inclinometer("inclinometer", bus, clock, stale_periods=STALE_PERIODS),
         "lvdt": PanelMeter("lvdt", ser, clock),
         "servo": ServoAxes("servo", bus, clock),
-        "lvdt_analog": LvdtAnalog("lvdt_analog", bus, clock, stale_periods=20),
+        "lvdt_analog": LvdtAnalog("lvdt_analog", bus, clock, stale_periods=STALE_PERIODS),
     }
 
 

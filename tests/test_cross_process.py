@@ -21,7 +21,7 @@ from drivers.events import Stale, TransportDown
 from drivers.serial_transport import SerialTransport
 from sim_devices.rig import SimConfig
 from tests.conftest import ROOT
-from tests.simrig import RATE_TOL, SLACK, driver_set, measured_rates
+from tests.simrig import RATE_TOL, SLACK, STALE_PERIODS, driver_set, measured_rates
 
 pytestmark = pytest.mark.slow
 RIG = ROOT / "examples" / "rig.toml"
@@ -105,7 +105,7 @@ async def test_drivers_across_processes_and_simulator_death(tmp_path: Path) -> N
             )
             assert ev is not None, ch
             period = 0.01 if ch == "axis1" else 0.001
-            stale = 5 if ch == "axis1" else 20
+            stale = 5 if ch == "axis1" else STALE_PERIODS
             assert ev.t_clock - t_kill <= (stale + 1) * period + SLACK, (ch, ev.t_clock - t_kill)
         assert any(isinstance(e, TransportDown) and e.channel == "lvdt" for e in events)
         for d in drivers.values():

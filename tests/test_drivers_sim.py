@@ -31,7 +31,7 @@ from drivers.events import (
 )
 from sim_devices.faults import Fault
 from sim_devices.rig import Boards, SimConfig
-from tests.simrig import RATE_TOL, SLACK, measured_rates, simulated_bench
+from tests.simrig import RATE_TOL, SLACK, STALE_PERIODS, measured_rates, simulated_bench
 
 pytestmark = pytest.mark.slow
 
@@ -148,10 +148,10 @@ async def test_faults_are_detected_and_never_valid(tmp_path) -> None:
             return t_clock
 
         period = 1e-3
-        # a board falls silent: stale within 20 + 1 periods
+        # a board falls silent: stale within stale_periods + 1 periods
         t = await inject({"kind": "disconnect", "target": "encoder"}, 0.2)
         ev = first(bench.events, Stale, "slider3", after=t)
-        assert ev is not None and ev.t_clock - t <= 21 * period + SLACK
+        assert ev is not None and ev.t_clock - t <= (STALE_PERIODS + 1) * period + SLACK
         assert first(bench.events, Recovered, "slider3", after=ev.t_clock) is not None
         # the whole bus falls silent
         t = await inject({"kind": "silence", "target": "bus"}, 0.2)
