@@ -98,7 +98,9 @@ def device_position_jacobian(
     return DevicePositionJacobian(u, length * d.d_alpha, length * d.d_beta, u, length * d.d_gamma)
 
 
-def device_readings(g: Geometry, position: np.ndarray, *, tol: float = 1e-15, max_iter: int = 30):
+def device_readings(
+    g: Geometry, position: np.ndarray, *, tol: float = 1e-15, max_iter: int = 30
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Inverse of eq. (3): the (lvdt, alpha, beta) that place P at `position` (N, 3).
 
     Solved by Gauss-Newton on the unit direction, started from the closed form for gamma = 90 deg.
