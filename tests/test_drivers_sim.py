@@ -15,6 +15,7 @@ Stated detection latencies (asserted below, plus scheduling slack):
 from __future__ import annotations
 
 import asyncio
+import os
 
 import numpy as np
 import pytest
@@ -34,6 +35,25 @@ from sim_devices.rig import Boards, SimConfig
 from tests.simrig import RATE_TOL, SLACK, STALE_PERIODS, measured_rates, simulated_bench
 
 pytestmark = pytest.mark.slow
+
+HAS_VCAN = os.path.exists("/sys/class/net/vcan0")
+
+
+@pytest.fixture(
+    params=[
+        pytest.param(None, id="virtual"),
+        pytest.param(
+            {"interface": "socketcan", "channel": "vcan0"},
+            id="socketcan-vcan0",
+            marks=pytest.mark.skipif(
+                not HAS_VCAN, reason="no vcan0 on this host (needs the vcan kernel module)"
+            ),
+        ),
+    ]
+)
+def bus(request):
+    """The CAN bus of the bench: python-can's virtual bus, and SocketCAN's vcan0 where it exists."""
+    return request.param
 
 
 TOL = {
@@ -68,8 +88,8 @@ def assert_valid_readings_true(bench, until: float = float("inf")) -> int:
     return n
 
 
-async def test_every_driver_reads_the_simulated_rig(tmp_path) -> None:
-    async with simulated_bench(tmp_path) as bench:
+async def test_every_driver_reads_the_simulated_rig(tmp_path, bus) -> None:
+    async with simulated_bench(tmp_path, bus_config=bus) as bench:
         await asyncio.sleep(0.5)
         for name, d in bench.drivers.items():
             for ch in d.channels:
@@ -89,8 +109,8 @@ async def test_every_driver_reads_the_simulated_rig(tmp_path) -> None:
         assert len([e for e in bench.events if isinstance(e, Stale)]) <= 3
 
 
-async def test_servo_moves_settle_and_counters_follow(tmp_path) -> None:
-    async with simulated_bench(tmp_path) as bench:
+async def test_servo_moves_settle_and_counters_follow(tmp_path, bus) -> None:
+    async with simulated_bench(tmp_path, bus_config=bus) as bench:
         await asyncio.sleep(0.3)
         servo, sliders = bench.drivers["servo"], bench.drivers["sliders"]
         start = np.array([sliders.latest(ch).value for ch in sliders.channels])
@@ -111,9 +131,9 @@ async def test_servo_moves_settle_and_counters_follow(tmp_path) -> None:
         assert bench.drivers["rotary"].latest("phi").valid
 
 
-async def test_counters_unwrap_across_their_wraps(tmp_path) -> None:
+async def test_counters_unwrap_across_their_wraps(tmp_path, bus) -> None:
     boards = Boards(encoder_start_counts=2**32 - 37_358 + 500, rotary_start_counts=2**24 - 50)
-    async with simulated_bench(tmp_path, SimConfig(boards=boards)) as bench:
+    async with simulated_bench(tmp_path, SimConfig(boards=boards), bus_config=bus) as bench:
         await asyncio.sleep(0.3)
         sliders, rotary = bench.drivers["sliders"], bench.drivers["rotary"]
         # raw counters sit just past the wrap, the converted values are where the sliders are
@@ -136,8 +156,8 @@ def first(events, kind, channel=None, after=0.0):
     return None
 
 
-async def test_faults_are_detected_and_never_valid(tmp_path) -> None:
-    async with simulated_bench(tmp_path) as bench:
+async def test_faults_are_detected_and_never_valid(tmp_path, bus) -> None:
+    async with simulated_bench(tmp_path, bus_config=bus) as bench:
         rig, clock = bench.rig, bench.clock
         await asyncio.sleep(0.4)
 
@@ -203,19 +223,6 @@ async def test_faults_are_detected_and_never_valid(tmp_path) -> None:
         # the rig stood still until then: every value marked valid was a true value
         assert assert_valid_readings_true(bench, until=t_clear) > 10_000
         del t2
-
-
-@pytest.mark.skipif(
-    not __import__("os").path.exists("/sys/class/net/vcan0"),
-    reason="no vcan0 on this host (needs the vcan kernel module)",
-)
-async def test_same_bench_over_socketcan_vcan0(tmp_path) -> None:
-    async with simulated_bench(
-        tmp_path, bus_config={"interface": "socketcan", "channel": "vcan0"}
-    ) as bench:
-        await asyncio.sleep(1.0)
-        for d in bench.drivers.values():
-            assert all(d.latest(ch).valid for ch in d.channels)
 
 
 async def test_clock_speed_factor_runs_the_rig_faster(tmp_path) -> None:
