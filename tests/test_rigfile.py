@@ -153,3 +153,11 @@ def test_a_campaign_file_holding_the_rig(tmp_path: Path) -> None:
         "lvdt_analog",
         "servo",
     }
+
+
+def test_probe_with_the_simulator_in_a_child_process(tmp_path: Path) -> None:
+    p = write(tmp_path, GOOD.replace('backend = "sim"', 'backend = "sim-process"'))
+    r = daq("probe", str(p), "--json")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["healthy"] and doc["backend"] == "sim-process" and len(doc["channels"]) == 17
