@@ -41,6 +41,7 @@ from calib.model import (
     measured_pose4,
     measured_pose_jacobian,
     pose_error_components,
+    pose_error_whitening,
     whitening,
 )
 from calib.parameters import PARAMETER_NAMES, ParameterSpace, match_names
@@ -203,6 +204,12 @@ class _FkProblem:
         return state[2]
 
     def jac(self, x: np.ndarray) -> np.ndarray:
+        """The solver's Jacobian; each call marks an accepted iterate, whose cost is recorded."""
+        J, r = self._jacobian(x)
+        self.history.append(0.5 * float(r @ r))
+        return J
+
+    def _jacobian(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         state = self._state(x)
         if state is None:  # cannot happen at an accepted point; keep the solver honest anyway
             raise IdentificationError("Jacobian requested at an unassemblable parameter vector")
@@ -212,11 +219,10 @@ class _FkProblem:
         self.linear = (x.copy(), poses, dxc[:, :, self.free])
         de = measured_pose_jacobian(g, self.m) - dxc[:, POSE4, :]
         J = np.einsum("nij,njk->nik", self.W, de[:, :, self.free]).reshape(-1, int(self.free.sum()))
-        self.history.append(0.5 * float(r @ r))
-        return J
+        return J, r
 
     def parameter_jacobian(self, x: np.ndarray) -> np.ndarray:
-        return self.jac(x)
+        return self._jacobian(x)[0]
 
     def noise_components(
         self, x: np.ndarray, noise: SensorNoise
@@ -444,7 +450,7 @@ def _solve(
     problem: _FkProblem | _IkProblem
     if opt.method == "fk":
         _, jinv = computed_pose_jacobian(space, p0, space.reference, poses0)
-        W = whitening(pose_error_components(space.reference, m, jinv, noise).sum(axis=0))
+        W = pose_error_whitening(space.reference, m, jinv, noise)
         problem = _FkProblem(space, m, p0, free, poses0, W, noise)
         x0, lo, hi = p0[free], lower[free], upper[free]
         tr_solver = "exact"
