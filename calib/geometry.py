@@ -14,14 +14,14 @@ import dataclasses
 import difflib
 import json
 import math
-import tomllib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from calib.errors import GeometryError
+from calib.errors import GeometryError, InputError
+from calib.files import parse_toml, read_text
 
 N_CHAINS = 6
 DEFAULT_LVDT_RANGE = 0.0127  # half range of a +/-0.5 in LVDT, m
@@ -105,20 +105,19 @@ class Geometry:
     @classmethod
     def load(cls, path: str | Path) -> Geometry:
         """Read and validate a geometry TOML file; errors name the file and the key."""
-        path = Path(path)
         try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise GeometryError(str(path), "", f"cannot read: {exc.strerror or exc}") from None
+            text = read_text(path)
+        except InputError as exc:
+            raise GeometryError(exc.source, exc.key, exc.message) from None
         return cls.loads(text, source=str(path))
 
     @classmethod
     def loads(cls, text: str, source: str = "<string>") -> Geometry:
         """Parse and validate geometry TOML text; `source` names it in error messages."""
         try:
-            doc = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise GeometryError(source, "", f"not valid TOML: {exc}") from None
+            doc = parse_toml(text, source)
+        except InputError as exc:
+            raise GeometryError(exc.source, exc.key, exc.message) from None
         return cls.from_dict(doc, source=source)
 
     @classmethod

@@ -8,17 +8,14 @@ A campaign file may hold the same tables under `[rig]`-prefixed keys; `load_rig`
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from calib import Geometry, GeometryError, InputError
-
-
-class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+from calib.files import load_toml
+from daq.schema import Strict, input_error
 
 
 class CanTransportSpec(Strict):
@@ -149,42 +146,16 @@ class Rig:
         self.spec, self.path, self.nominal = spec, path, nominal
 
 
-def _loc(loc: tuple[Any, ...]) -> str:
-    out = ""
-    for part in loc:
-        if isinstance(part, int):
-            out += f"[{part + 1}]"
-        elif part in ("CanTransportSpec", "SerialTransportSpec") or str(part).startswith(
-            "function-"
-        ):
-            continue
-        else:
-            out += ("." if out else "") + str(part)
-    return out
-
-
 def load_rig(path: str | Path) -> Rig:
     """Read and validate a rig file (or a campaign file with a [rig] table)."""
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise InputError(str(path), "", f"cannot read: {exc.strerror or exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(str(path), "", f"not valid TOML: {exc}") from None
+    doc = load_toml(path)
     if "rig" in doc and isinstance(doc["rig"], dict) and "devices" not in doc:
         doc = doc["rig"]
     try:
         spec = RigSpec.model_validate(doc)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        key = _loc(tuple(err["loc"]))
-        msg = err["msg"].removeprefix("Value error, ")
-        if ": " in msg and msg.split(": ", 1)[0].startswith(("devices.", "transports.")):
-            key, msg = msg.split(": ", 1)
-        if err["type"] == "extra_forbidden":
-            msg = "unknown key"
-        raise InputError(str(path), key or "(top level)", msg) from None
+        raise input_error(exc, path) from None
     geo = (path.parent / spec.geometry).resolve()
     try:
         nominal = Geometry.load(geo)

@@ -121,7 +121,7 @@ def test_not_toml_and_missing_file(tmp_path) -> None:
     p.write_text("[mechanism\n")
     with pytest.raises(GeometryError, match=re.escape(str(p)) + ": not valid TOML"):
         Geometry.load(p)
-    with pytest.raises(GeometryError, match="cannot read"):
+    with pytest.raises(GeometryError, match="no such file"):
         Geometry.load(tmp_path / "nope.toml")
 
 

@@ -116,7 +116,7 @@ def test_cli_port_that_does_not_exist(tmp_path: Path) -> None:
 
 
 def test_cli_missing_rig_file(tmp_path: Path) -> None:
-    one_line(daq("probe", str(tmp_path / "none.toml")), "cannot read")
+    one_line(daq("probe", str(tmp_path / "none.toml")), "no such file")
 
 
 def test_probe_in_process_sim() -> None:
