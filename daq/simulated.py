@@ -16,6 +16,7 @@ import numpy as np
 
 from calib import Geometry
 from daq.runfile import write_run
+from daq.safe_write import remove_if_same, write_text
 
 
 def synthesize_run(
@@ -166,9 +167,8 @@ async def serve(rig: Any, endpoints_path: Path, *, ready: asyncio.Event | None =
         "speed": s.speed,
         "rig": str(rig.path),
     }
-    tmp = endpoints_path.with_name(f".{endpoints_path.name}.tmp")
-    tmp.write_text(json.dumps(doc, indent=1))
-    tmp.replace(endpoints_path)
+    write_text(endpoints_path, json.dumps(doc, indent=1))
+    written = endpoints_path.stat().st_ino
     if ready is not None:
         ready.set()
     try:
@@ -176,5 +176,4 @@ async def serve(rig: Any, endpoints_path: Path, *, ready: asyncio.Event | None =
     finally:
         await hub.close()
         meter.close()
-        with contextlib.suppress(FileNotFoundError):
-            endpoints_path.unlink()
+        remove_if_same(endpoints_path, written)

@@ -74,7 +74,7 @@ def test_rows_of_unequal_length(run_path) -> None:
 def test_not_hdf5(tmp_path) -> None:
     p = tmp_path / "x.h5"
     p.write_text("hello")
-    with pytest.raises(InputError, match="not a readable HDF5 file"):
+    with pytest.raises(InputError, match="not an HDF5 file"):
         read_run(p)
 
 

@@ -1,0 +1,125 @@
+"""The one error boundary of the command line: every failure reaches the user as one line.
+
+`run_command` calls a command and turns what escapes it into an exit status and at most one line
+on stderr, `daq: error: FILE: KEY: what is wrong, what was expected`:
+
+- `InputError` (bad input, a refused output, a usage error): exit 2, its message;
+- `CommandFaultError` (a fault stopped the command, data kept): exit 3, its message;
+- SIGINT (`KeyboardInterrupt`) or SIGTERM (`Terminated`): exit 130, `interrupted`;
+- `BrokenPipeError` (stdout closed early by `head` or `less`): exit 0, no line;
+- `MemoryError`: exit 2, not enough memory for the request;
+- an `OSError` that names no input (stdout on a full device, an output that failed): exit 2;
+- any other exception, which is a bug: exit 1, `internal error`, the traceback with `-v`.
+
+The line never carries a raw newline or control character (a hostile file name cannot forge a
+second line). Standard output is flushed inside the boundary, so a full or closed stdout is
+handled here and not by the interpreter at exit.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import signal
+import sys
+import traceback
+from collections.abc import Callable
+from types import FrameType
+
+from calib.errors import InputError
+
+EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_FAULT, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+
+
+class CommandFaultError(RuntimeError):
+    """A fault of the rig or the environment stopped the command; what was acquired is kept."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread like SIGINT's KeyboardInterrupt."""
+
+
+def one_line(text: str) -> str:
+    """`text` with control characters escaped, so that it prints as exactly one line."""
+    return "".join(c if c.isprintable() or c == " " else repr(c)[1:-1] for c in text)
+
+
+def emit(message: str) -> None:
+    """Print `daq: error: MESSAGE` on stderr as one line (stderr failures are ignored)."""
+    try:
+        sys.stderr.write(f"daq: error: {one_line(message)}\n")
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        pass
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so that the interpreter's final flush cannot fail again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):
+        pass
+
+
+def _on_sigterm(signum: int, frame: FrameType | None) -> None:
+    raise Terminated()
+
+
+def install_sigterm() -> None:
+    """SIGTERM interrupts the command the way SIGINT does (exit status 130, data kept)."""
+    signal.signal(signal.SIGTERM, _on_sigterm)
+
+
+def run_command(call: Callable[[], int], *, verbose: int = 0) -> int:
+    """Run `call` inside the boundary; returns the exit status (see the module's table)."""
+    try:
+        try:
+            status = int(call())
+        finally:
+            sys.stdout.flush()
+        return status
+    except InputError as exc:
+        _trace(verbose)
+        emit(str(exc))
+        return EXIT_BAD_INPUT
+    except CommandFaultError as exc:
+        _trace(verbose)
+        emit(str(exc))
+        return EXIT_FAULT
+    except Terminated:
+        emit("terminated (SIGTERM)")
+        return EXIT_INTERRUPTED
+    except KeyboardInterrupt:
+        emit("interrupted")
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        _silence_stdout()
+        return EXIT_OK
+    except MemoryError:
+        emit("not enough memory for this request; ask for fewer postures or samples")
+        return EXIT_BAD_INPUT
+    except OSError as exc:
+        _trace(verbose)
+        if exc.errno == errno.EPIPE:
+            _silence_stdout()
+            return EXIT_OK
+        where = exc.filename if exc.filename is not None else "standard output"
+        if exc.filename is None:
+            _silence_stdout()
+        emit(f"{where}: cannot write: {exc.strerror or exc}")
+        return EXIT_BAD_INPUT
+    except Exception as exc:
+        emit(
+            f"internal error ({type(exc).__name__}: {exc}); "
+            "please report it with the output of the same command run with -v"
+        )
+        if verbose:
+            traceback.print_exc()
+        return EXIT_INTERNAL
+
+
+def _trace(verbose: int) -> None:
+    if verbose > 1:
+        traceback.print_exc()

@@ -1,0 +1,126 @@
+"""`daq identify RUN.h5`: the geometric parameters from a run file, Table I before and after.
+
+Outputs: `--out-model` and `--json` may replace a previous output of their own kind (an existing
+geometry file, an existing `daq identify --json` summary), recognised by content, because
+re-identifying into the same files is the ordinary loop of a calibration; anything else that
+exists is replaced only with `--force`. `--save` extends the run file all or nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from daq.commands import args as types
+
+
+def register(sub: Any, common: argparse.ArgumentParser) -> None:
+    s = sub.add_parser(
+        "identify", parents=[common], help="identify the geometric parameters from a run file"
+    )
+    s.add_argument("run", metavar="RUN.h5")
+    s.add_argument(
+        "--model",
+        metavar="NOMINAL.toml",
+        help="nominal geometry (default: the run's /model/nominal)",
+    )
+    s.add_argument("--out-model", metavar="OUT.toml", help="write the identified geometry")
+    s.add_argument("--json", metavar="OUT.json", help="write the summary as JSON (SI units)")
+    s.add_argument(
+        "--holdout", type=types.fraction, default=0.0, metavar="F", help="fraction held out"
+    )
+    s.add_argument(
+        "--seed", type=types.seed, default=0, metavar="S", help="seed of the hold-out split"
+    )
+    s.add_argument("--method", choices=("fk", "ik-residual"), default="fk")
+    s.add_argument(
+        "--fix", metavar="NAME,...", help="parameters held at nominal (wildcards: chain*.l)"
+    )
+    s.add_argument(
+        "--loss",
+        choices=("linear", "soft_l1", "huber", "cauchy", "arctan"),
+        default="linear",
+        help="robust loss (default linear)",
+    )
+    s.add_argument(
+        "--save", action="store_true", help="store the results in the run file under /calibration/"
+    )
+    s.add_argument("--no-parameters", action="store_true", help="leave the parameter table out")
+    s.add_argument("--force", action="store_true", help="replace existing outputs of any kind")
+    s.set_defaults(func=run)
+
+
+def is_geometry_file(path: Path) -> bool:
+    """True if `path` holds a valid geometry TOML (a previous `--out-model`)."""
+    from calib import Geometry, InputError
+
+    try:
+        Geometry.load(path)
+    except InputError:
+        return False
+    return True
+
+
+def is_identify_summary(path: Path) -> bool:
+    """True if `path` holds a previous `daq identify --json` summary."""
+    from calib import InputError
+    from calib.files import read_text
+
+    try:
+        doc = json.loads(read_text(path))
+    except (InputError, ValueError):
+        return False
+    return isinstance(doc, dict) and {"n_postures", "rms_after", "parameters"} <= doc.keys()
+
+
+def run(args: argparse.Namespace) -> int:
+    from calib import Geometry, IdentificationError, IdentifyOptions, InputError
+    from calib.parameters import match_names
+    from daq.console import make_console
+    from daq.identification_report import run_identification
+    from daq.runfile import read_run, save_calibration
+    from daq.safe_write import Output, check_outputs, write_text
+    from daq.tables import print_report
+
+    run_path = Path(args.run)
+    inputs = [run_path] + ([Path(args.model)] if args.model else [])
+    check_outputs(
+        [
+            Output(Path(args.out_model), "--out-model", is_geometry_file)
+            if args.out_model
+            else None,
+            Output(Path(args.json), "--json", is_identify_summary) if args.json else None,
+        ],
+        inputs=inputs,
+        force=args.force,
+    )
+    fixed = tuple(p.strip() for p in (args.fix or "").split(",") if p.strip())
+    match_names(fixed)  # unknown patterns are bad input, before any work
+    data = read_run(run_path)
+    nominal = Geometry.load(args.model) if args.model else None
+    options = IdentifyOptions(method=args.method, fixed=fixed, loss=args.loss)
+    try:
+        report = run_identification(
+            data, nominal, holdout=args.holdout, seed=args.seed, options=options
+        )
+    except IdentificationError as exc:
+        raise InputError(str(run_path), "/postures", str(exc)) from None
+    summary = report.summary()
+    # files first: a reader that closes the pipe early must not cost the user the results
+    if args.out_model:
+        write_text(Path(args.out_model), report.result.identified.dumps())
+    if args.json:
+        write_text(Path(args.json), json.dumps(summary, indent=1))
+    saved = save_calibration(run_path, summary, report.result.identified) if args.save else None
+    console = make_console(132)
+    if not args.quiet:
+        print_report(report, console, parameters=not args.no_parameters)
+    if args.out_model:
+        console.print(f"identified geometry written to {args.out_model}")
+    if args.json:
+        console.print(f"summary written to {args.json}")
+    if saved:
+        console.print(f"results saved in {args.run}:/calibration/{saved}")
+    return 0
