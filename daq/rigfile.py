@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import Field, ValidationError, field_validator, model_validator
 
@@ -17,13 +17,36 @@ from calib import Geometry, GeometryError, InputError
 from calib.files import load_toml
 from daq.schema import Strict, input_error
 
+PositiveFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+NonNegativeFloat = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+
+# which fault kinds the simulator can apply to which target, and the channels of each target
+FAULT_TARGETS: dict[str, tuple[str, ...]] = {
+    "drop": ("encoder", "rotary", "adc", "servo"),
+    "stuck": ("encoder", "rotary", "adc"),
+    "noise": ("encoder", "rotary", "adc", "meter"),
+    "garble": ("meter",),
+    "partial": ("meter",),
+    "disconnect": ("encoder", "rotary", "adc", "servo", "meter"),
+    "silence": ("bus",),
+    "servo": ("servo",),
+}
+TARGET_CHANNELS: dict[str, int] = {
+    "encoder": 6,
+    "rotary": 1,
+    "adc": 3,
+    "servo": 6,
+    "meter": 1,
+    "bus": 0,
+}
+
 
 class CanTransportSpec(Strict):
     kind: Literal["can"] = "can"
     interface: str = "virtual"
     channel: str = "hexdaq"
     host: str | None = None
-    port: int | None = None
+    port: Annotated[int, Field(ge=1, le=65535)] | None = None
     options: dict[str, Any] = Field(default_factory=dict)
 
     def bus_config(self) -> dict[str, Any]:
@@ -40,7 +63,7 @@ class CanTransportSpec(Strict):
 class SerialTransportSpec(Strict):
     kind: Literal["serial"] = "serial"
     port: str = "/dev/ttyUSB0"
-    baudrate: int = 9600
+    baudrate: Annotated[int, Field(gt=0)] = 9600
 
 
 class DeviceSpec(Strict):
@@ -50,47 +73,69 @@ class DeviceSpec(Strict):
 
 
 class RatesSpec(Strict):
-    tick_hz: float = 1000.0
-    pose_hz: float = 250.0
-    encoder_hz: float = 1000.0
-    rotary_hz: float = 1000.0
-    adc_hz: float = 1000.0
-    servo_hz: float = 100.0
-    meter_hz: float = 50.0
+    tick_hz: Annotated[float, Field(gt=0.0, le=100_000.0, allow_inf_nan=False)] = 1000.0
+    pose_hz: PositiveFloat = 250.0
+    encoder_hz: PositiveFloat = 1000.0
+    rotary_hz: PositiveFloat = 1000.0
+    adc_hz: PositiveFloat = 1000.0
+    servo_hz: PositiveFloat = 100.0
+    meter_hz: PositiveFloat = 50.0
 
     @model_validator(mode="after")
     def _divides(self) -> RatesSpec:
         for name, hz in self.model_dump().items():
             if name == "tick_hz":
                 continue
-            k = self.tick_hz / hz if hz > 0 else math.inf
-            if not math.isfinite(k) or abs(k - round(k)) > 1e-9 or round(k) < 1:
+            k = self.tick_hz / hz
+            if abs(k - round(k)) > 1e-9 or round(k) < 1:
                 raise ValueError(
-                    f"{name} = {hz} must be positive and divide tick_hz = {self.tick_hz}"
+                    f"{name}: {hz:g} Hz must divide tick_hz = {self.tick_hz:g} Hz "
+                    "(the simulator emits on whole ticks)"
                 )
         return self
 
 
 class NoiseSpec(Strict):
-    slider_jitter: float = 1.0e-6
-    servo_error: float = 15e-6
-    lvdt_noise: float = 2e-6
-    incl_noise_v: float = 100e-6
+    slider_jitter: NonNegativeFloat = 1.0e-6
+    servo_error: NonNegativeFloat = 15e-6
+    lvdt_noise: NonNegativeFloat = 2e-6
+    incl_noise_v: NonNegativeFloat = 100e-6
 
 
 class FaultSpec(Strict):
     kind: Literal["drop", "stuck", "noise", "garble", "partial", "disconnect", "silence", "servo"]
     target: Literal["encoder", "rotary", "adc", "servo", "meter", "bus"]
-    channel: int | None = None
-    start: float = 0.0
-    duration: float = math.inf
-    probability: float = Field(1.0, ge=0.0, le=1.0)
-    magnitude: float = 0.0
+    channel: Annotated[int, Field(ge=0)] | None = None
+    start: NonNegativeFloat = 0.0
+    duration: Annotated[float, Field(gt=0.0)] = math.inf
+    probability: Annotated[float, Field(gt=0.0, le=1.0)] = 1.0
+    magnitude: NonNegativeFloat = 0.0
+
+    @model_validator(mode="after")
+    def _applicable(self) -> FaultSpec:
+        targets = FAULT_TARGETS[self.kind]
+        if self.target not in targets:
+            raise ValueError(
+                f"target: a {self.kind} fault cannot act on {self.target!r} "
+                f"(it acts on: {', '.join(targets)})"
+            )
+        n = TARGET_CHANNELS[self.target]
+        if self.channel is not None and self.channel >= n:
+            raise ValueError(
+                f"channel: {self.target} has "
+                + (f"channels 0 to {n - 1}" if n else "no channels")
+                + f", got {self.channel}"
+            )
+        if math.isnan(self.duration):
+            raise ValueError("duration: must be a positive number of clock seconds or inf")
+        if self.kind == "noise" and self.magnitude <= 0.0:
+            raise ValueError("magnitude: a noise fault needs magnitude > 0 (SI units)")
+        return self
 
 
 class SimSpec(Strict):
-    seed: int = 1
-    speed: float = Field(1.0, gt=0.0)
+    seed: Annotated[int, Field(ge=0, le=2**63 - 1)] = 1
+    speed: Annotated[float, Field(gt=0.0, le=1000.0, allow_inf_nan=False)] = 1.0
     errors: Literal["table1", "none"] = "table1"
     rates: RatesSpec = Field(default_factory=RatesSpec)
     noise: NoiseSpec = Field(default_factory=NoiseSpec)
