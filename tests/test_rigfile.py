@@ -71,7 +71,16 @@ def test_example_rig_loads() -> None:
         ),
         ('backend = "sim"', 'backend = "simulated"', "backend", "'sim'"),
         ("seed = 1", "sede = 1", "sim.sede", "unknown key"),
-        ("meter_hz = 50.0", "meter_hz = 33.0", "sim.rates", "divide tick_hz"),
+        ("meter_hz = 50.0", "meter_hz = 33.0", "sim.rates.meter_hz", "must divide tick_hz"),
+        ("tick_hz = 1000.0", "tick_hz = 0.0", "sim.rates.tick_hz", "greater than 0"),
+        ("speed = 1.0", "speed = inf", "sim.speed", "finite number"),
+        (
+            "lvdt_noise = 2e-6",
+            "lvdt_noise = -2e-6",
+            "sim.noise.lvdt_noise",
+            "greater than or equal",
+        ),
+        ("port = 29536", "port = 0", "transports.can.port", "greater than or equal to 1"),
         (
             'driver = "pml1000-lvdt"\ntransport = "lvdt"',
             'driver = "pml1000-lvdt"\ntransport = "can"',
@@ -161,3 +170,38 @@ def test_probe_with_the_simulator_in_a_child_process(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
     assert doc["healthy"] and doc["backend"] == "sim-process" and len(doc["channels"]) == 17
+
+
+@pytest.mark.parametrize(
+    ("fault", "key", "words"),
+    [
+        ('kind = "silence"\ntarget = "encoder"', "sim.faults[1].target", "acts on: bus"),
+        ('kind = "garble"\ntarget = "adc"', "sim.faults[1].target", "acts on: meter"),
+        ('kind = "servo"\ntarget = "meter"', "sim.faults[1].target", "acts on: servo"),
+        ('kind = "drop"\ntarget = "encoder"\nduration = -1.0', "sim.faults[1].duration", "0"),
+        ('kind = "drop"\ntarget = "encoder"\nstart = -2.0', "sim.faults[1].start", "0"),
+        ('kind = "stuck"\ntarget = "adc"\nchannel = 3', "sim.faults[1].channel", "0 to 2"),
+        ('kind = "noise"\ntarget = "encoder"', "sim.faults[1].magnitude", "magnitude > 0"),
+        ('kind = "drop"\ntarget = "adc"\nprobability = 0.0', "sim.faults[1].probability", "0"),
+    ],
+)
+def test_faults_need_a_target_they_can_act_on(
+    tmp_path: Path, fault: str, key: str, words: str
+) -> None:
+    p = write(tmp_path, GOOD + f"\n[[sim.faults]]\n{fault}\n")
+    with pytest.raises(InputError) as info:
+        load_rig(p)
+    assert info.value.key == key, str(info.value)
+    assert words in info.value.message
+
+
+def test_every_applicable_fault_is_accepted(tmp_path: Path) -> None:
+    from daq.rigfile import FAULT_TARGETS
+
+    faults = "".join(
+        f'\n[[sim.faults]]\nkind = "{kind}"\ntarget = "{target}"\nmagnitude = 1e-3\n'
+        for kind, targets in FAULT_TARGETS.items()
+        for target in targets
+    )
+    rig = load_rig(write(tmp_path, GOOD + faults))
+    assert len(rig.spec.sim.faults) == sum(len(t) for t in FAULT_TARGETS.values())
