@@ -1,0 +1,300 @@
+"""The crash-safe recorder: a run file written while a campaign runs, readable at every moment.
+
+The file is the run file of DESIGN.md section 5, grown row by row:
+
+- `/postures/*`: the required datasets plus any further per-posture columns the runtime declares;
+  one row per completed posture, flushed and fsynced at each posture boundary (`add_posture`);
+- tables of the runtime's streams (`/events`, `/trajectory`, `/raw/can/<t>`, `/raw/serial/<t>`):
+  rows buffered in memory and written at least every `flush_interval_s` of host time, and at every
+  posture boundary;
+- scalar strings given at creation (`/model/nominal`, `/campaign`, `/rig`, `/sim/truth`, ...) and
+  fixed arrays (`/plan/*`).
+
+HDF5's SWMR mode needs every dataset to exist before it is switched on, so the layout is declared
+up front (`Layout`) and the file is created under a temporary name, laid out, switched to SWMR,
+and only then renamed to its final path (the safe writer's rules apply to that path: a new path,
+or `--force`). A reader can open it at any time with `h5py.File(path, "r", swmr=True)`; after a
+SIGKILL every posture whose `add_posture` returned is intact (h5py's flush is not fsync: the
+fsync at each posture boundary is what survives a power cut as well).
+
+Strings in growing tables are fixed-length (UTF-8, truncated to their declared width): HDF5's
+variable-length strings live in the global heap, which SWMR does not make safe for readers.
+What this does not do: compress, or reopen a file to append after its writer closed it (a
+resumed campaign opens it again with `Recorder.reopen`, which checks the layout).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from calib import InputError
+from daq.runfile import FORMAT, FORMAT_VERSION, LIBVER, POSTURE_FIELDS
+from daq.safe_write import OutputError, temp_path_for
+
+log = logging.getLogger(__name__)
+
+CHUNK_ROWS = 1024
+
+
+@dataclasses.dataclass(frozen=True)
+class Column:
+    """One column of a growing table: its name, numpy dtype, trailing shape and units."""
+
+    name: str
+    dtype: str
+    shape: tuple[int, ...] = ()
+    units: str = ""
+
+    def h5dtype(self) -> Any:
+        return np.dtype(self.dtype)
+
+
+@dataclasses.dataclass(frozen=True)
+class Layout:
+    """Everything the file will hold, known before it is created (SWMR's rule)."""
+
+    strings: Mapping[str, str]  # path -> text, e.g. {"model/nominal": "...", "campaign": "..."}
+    arrays: Mapping[str, np.ndarray] = dataclasses.field(default_factory=dict)  # fixed, e.g. plan
+    posture_columns: Sequence[Column] = ()  # beyond the required ones of the run file
+    tables: Mapping[str, Sequence[Column]] = dataclasses.field(default_factory=dict)
+    attrs: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+
+def required_posture_columns() -> list[Column]:
+    """The run file's required posture datasets as columns."""
+    cols = [
+        Column(name, "f8", (n,) if n else (), units) for name, (n, units) in POSTURE_FIELDS.items()
+    ]
+    return [*cols, Column("valid", "bool")]
+
+
+def _fixed_string(width: int) -> np.dtype:
+    return np.dtype(f"S{width}")
+
+
+def _encode(values: Sequence[Any], dtype: np.dtype) -> np.ndarray:
+    if dtype.kind == "S":
+        width = dtype.itemsize
+        return np.array(
+            [str(v).encode("utf-8")[:width] for v in values], dtype=dtype
+        )  # truncation is documented
+    return np.asarray(values, dtype=dtype)
+
+
+class _Table:
+    """A group of equally long, growing datasets with a row buffer."""
+
+    def __init__(self, group: h5py.Group, columns: Sequence[Column]) -> None:
+        self.columns = list(columns)
+        self.ds = {c.name: group[c.name] for c in self.columns}
+        self.n = int(self.ds[self.columns[0].name].shape[0]) if self.columns else 0
+        self.pending: list[Mapping[str, Any]] = []
+
+    @staticmethod
+    def create(group: h5py.Group, columns: Sequence[Column]) -> None:
+        for c in columns:
+            ds = group.create_dataset(
+                c.name,
+                shape=(0, *c.shape),
+                maxshape=(None, *c.shape),
+                dtype=c.h5dtype(),
+                chunks=(CHUNK_ROWS, *c.shape),
+            )
+            if c.units:
+                ds.attrs["units"] = c.units
+
+    def add(self, row: Mapping[str, Any]) -> None:
+        missing = [c.name for c in self.columns if c.name not in row]
+        if missing:
+            raise ValueError(f"row lacks columns {missing}")
+        self.pending.append(row)
+
+    def write(self) -> int:
+        """Write the buffered rows; returns how many were written."""
+        rows, self.pending = self.pending, []
+        if not rows:
+            return 0
+        m = len(rows)
+        for c in self.columns:
+            data = _encode([r[c.name] for r in rows], c.h5dtype())
+            ds = self.ds[c.name]
+            ds.resize((self.n + m, *c.shape))
+            ds[self.n : self.n + m] = data
+        self.n += m
+        return m
+
+
+class Recorder:
+    """Writes one run file during a campaign; see the module docstring for the guarantees."""
+
+    def __init__(self, path: Path, f: h5py.File, layout: Layout, flush_interval_s: float) -> None:
+        self.path = path
+        self.f = f
+        self.layout = layout
+        self.flush_interval_s = flush_interval_s
+        self.postures = _Table(
+            f["postures"], [*required_posture_columns(), *layout.posture_columns]
+        )
+        self.tables = {name: _Table(f[name], cols) for name, cols in layout.tables.items()}
+        self._last_flush = time.monotonic()
+        self.flush_seconds: list[
+            float
+        ] = []  # host time of each flush, for the runtime's lag figures
+
+    # -- creation ---------------------------------------------------------------------------------
+    @classmethod
+    def create(cls, path: str | Path, layout: Layout, *, flush_interval_s: float = 1.0) -> Recorder:
+        """Lay out a new run file under a temporary name, switch it to SWMR, rename it into place.
+
+        The caller has checked `path` with the safe writer's `check_outputs`.
+        """
+        target = Path(os.path.realpath(path))
+        tmp = temp_path_for(target)
+        f = h5py.File(tmp, "w", libver=LIBVER)
+        try:
+            f.attrs["format"] = FORMAT
+            f.attrs["format_version"] = FORMAT_VERSION
+            for k, v in layout.attrs.items():
+                f.attrs[k] = v
+            for key, text in layout.strings.items():
+                f.create_dataset(key, data=text, dtype=h5py.string_dtype())
+            for key, arr in layout.arrays.items():
+                f.create_dataset(key, data=arr)
+            _Table.create(
+                f.require_group("postures"), [*required_posture_columns(), *layout.posture_columns]
+            )
+            for name, cols in layout.tables.items():
+                _Table.create(f.require_group(name), cols)
+            f.swmr_mode = True
+            f.flush()
+            os.fsync(f.id.get_vfd_handle())
+            os.replace(tmp, target)
+            dirfd = os.open(target.parent, os.O_RDONLY | os.O_DIRECTORY)
+            try:
+                os.fsync(dirfd)
+            finally:
+                os.close(dirfd)
+        except BaseException:
+            f.close()
+            tmp.unlink(missing_ok=True)
+            raise
+        return cls(target, f, layout, flush_interval_s)
+
+    @classmethod
+    def reopen(cls, path: str | Path, layout: Layout, *, flush_interval_s: float = 1.0) -> Recorder:
+        """Open an existing run file to append (a resumed campaign); its layout must match."""
+        path = Path(path)
+        try:
+            f = h5py.File(path, "r+", libver=LIBVER)
+        except OSError as exc:
+            raise InputError(str(path), "", f"cannot be opened to append: {exc}") from None
+        try:
+            for name, cols in {
+                "postures": [*required_posture_columns(), *layout.posture_columns],
+                **layout.tables,
+            }.items():
+                for c in cols:
+                    key = f"{name}/{c.name}"
+                    if key not in f or f[key].maxshape[0] is not None:
+                        raise InputError(str(path), "/" + key, "missing or not growable")
+            f.swmr_mode = True
+        except BaseException:
+            f.close()
+            raise
+        return cls(path, f, layout, flush_interval_s)
+
+    # -- writing ----------------------------------------------------------------------------------
+    @property
+    def n_postures(self) -> int:
+        return self.postures.n
+
+    def add(self, table: str, row: Mapping[str, Any]) -> None:
+        """Buffer one row of a stream table; written at the next flush."""
+        self.tables[table].add(row)
+
+    def add_posture(self, row: Mapping[str, Any]) -> None:
+        """Append one completed posture and make it durable (flush and fsync) with every stream."""
+        self.postures.add(row)
+        self._flush(fsync=True)
+
+    def maybe_flush(self) -> None:
+        """Flush the buffered stream rows if `flush_interval_s` of host time has passed."""
+        if time.monotonic() - self._last_flush >= self.flush_interval_s:
+            self._flush(fsync=False)
+
+    def _flush(self, *, fsync: bool) -> None:
+        t0 = time.perf_counter()
+        try:
+            self.postures.write()
+            for t in self.tables.values():
+                t.write()
+            self.f.flush()
+            if fsync:
+                os.fsync(self.f.id.get_vfd_handle())
+        except OSError as exc:
+            raise OutputError(str(self.path), "", f"cannot write: {exc}") from None
+        self._last_flush = time.monotonic()
+        self.flush_seconds.append(time.perf_counter() - t0)
+
+    def set_attr(self, key: str, value: Any) -> None:
+        """Set a root attribute (allowed in SWMR mode for existing attributes only: declare it in
+        `Layout.attrs` first)."""
+        self.f.attrs[key] = value
+
+    def close(self) -> None:
+        """Write what is buffered, make it durable, close the file."""
+        if not self.f.id.valid:
+            return
+        try:
+            self._flush(fsync=True)
+        finally:
+            self.f.close()
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def can_columns() -> list[Column]:
+    """Columns of `/raw/can/<transport>`: every frame received and sent."""
+    return [
+        Column("t_clock", "f8", (), "s"),
+        Column("t_host", "f8", (), "s"),
+        Column("id", "u4"),
+        Column("flags", "u1"),  # bit 0 extended id, bit 1 sent by us, bit 2 error frame
+        Column("dlc", "u1"),
+        Column("data", "u1", (8,)),
+    ]
+
+
+def serial_columns() -> list[Column]:
+    """Columns of `/raw/serial/<transport>`: every chunk of bytes, up to 64 bytes a row."""
+    return [
+        Column("t_clock", "f8", (), "s"),
+        Column("t_host", "f8", (), "s"),
+        Column("length", "u1"),
+        Column("data", "u1", (64,)),
+    ]
+
+
+def event_columns() -> list[Column]:
+    """Columns of `/events`: health events of the drivers and events of the runtime."""
+    return [
+        Column("t_clock", "f8", (), "s"),
+        Column("t_host", "f8", (), "s"),
+        Column("kind", "S24"),
+        Column("source", "S48"),
+        Column("posture", "i8"),
+        Column("detail", "S200"),
+    ]
