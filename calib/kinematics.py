@@ -2,9 +2,11 @@
 
 Inverse kinematics is the paper's eq. (2), chain by chain, on the branch with the minus sign (the
 slider on the near side of the S joint). Forward kinematics solves IK(X) = lambda by damped Newton
-with the analytic 6x6 Jacobian, warm-started, with a step limit and a backtracking line search so
-that it stays on the assembly branch of its starting pose; every posture reports whether it
-converged, and a posture that did not converge is returned as NaN, never as a wrong pose.
+with the analytic 6x6 Jacobian, warm-started, with a step limit and a backtracking line search;
+a solution is accepted only in the assembly mode of its starting pose (same sign of the Jacobian
+determinant, within a distance bound of the guess). Every posture reports whether it converged
+and why not (`FkStatus`), and a posture that did not converge, or that jumped to another
+assembly mode, is returned as NaN, never as a wrong pose.
 
 Poses are X = [x, y, z, psi, theta, phi] (m, rad), R = R_Y(theta) R_X(psi) R_z(phi).
 """
@@ -12,11 +14,12 @@ Poses are X = [x, y, z, psi, theta, phi] (m, rad), R = R_Y(theta) R_X(psi) R_z(p
 from __future__ import annotations
 
 import dataclasses
+import enum
 
 import numpy as np
 
 from calib.geometry import Geometry
-from calib.rotation import euler_matrix, euler_matrix_and_derivatives
+from calib.rotation import euler_matrix
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,33 +64,83 @@ def inverse_kinematics(g: Geometry, poses: np.ndarray) -> np.ndarray:
 
 
 def pose_jacobian(g: Geometry, poses: np.ndarray, terms: ChainTerms | None = None) -> np.ndarray:
-    """dlambda/dX (N, 6, 6): rows are chains, columns x, y, z, psi, theta, phi."""
+    """dlambda/dX (N, 6, 6): rows are chains, columns x, y, z, psi, theta, phi.
+
+    The angle columns use dR/dk B = w_k x (R B), with the axes of the Euler convention in O:
+    w_psi = R_Y(theta) X, w_theta = Y, w_phi = R z'; so dlambda/dk = w_k . ((R B) x n).
+    """
     poses = np.atleast_2d(np.asarray(poses, dtype=float))
     t = terms if terms is not None else chain_terms(g, poses)
-    _, d_psi, d_theta, d_phi = euler_matrix_and_derivatives(poses[:, 3], poses[:, 4], poses[:, 5])
+    rb = t.rot @ g.B.T  # (N, 3, 6): the S joints relative to P, in O
+    rn = np.cross(rb.transpose(0, 2, 1), t.n)  # (N, 6, 3)
+    axes = np.empty((poses.shape[0], 3, 3))  # columns w_psi, w_theta, w_phi
+    theta = poses[:, 4]
+    axes[:, 0, 0], axes[:, 1, 0], axes[:, 2, 0] = np.cos(theta), 0.0, -np.sin(theta)
+    axes[:, :, 1] = (0.0, 1.0, 0.0)
+    axes[:, :, 2] = t.rot[:, :, 2]
     J = np.empty((poses.shape[0], 6, 6))
     J[:, :, :3] = t.n
-    for k, dr in enumerate((d_psi, d_theta, d_phi)):
-        J[:, :, 3 + k] = (t.n * (dr @ g.B.T).transpose(0, 2, 1)).sum(axis=2)
+    J[:, :, 3:] = rn @ axes
     return J
+
+
+class FkStatus(enum.IntEnum):
+    """Why a posture of `forward_kinematics` was or was not solved (the `status` array)."""
+
+    CONVERGED = 0
+    """max |IK(X) - lambda| < tol on the assembly branch of the guess, within reach of it."""
+    NOT_CONVERGED = 1
+    """the iteration limit was reached, or no step along Newton's direction reduced the residual
+    (the joints have no solution nearby, e.g. a slider beyond any closure)."""
+    NO_START = 2
+    """the joints or the guess are not finite, or some chain cannot close at the guess."""
+    BRANCH_JUMP = 3
+    """Newton converged, but the sign of det(dlambda/dX) at the solution differs from its sign at
+    the guess: the iterate crossed a parallel (type II) singularity into another assembly mode."""
+    TOO_FAR = 4
+    """Newton converged, but farther from the guess than `max_distance`: taken as another
+    assembly mode reached around the singularities rather than through them."""
 
 
 @dataclasses.dataclass(frozen=True)
 class ForwardResult:
     """Forward kinematics of N postures.
 
-    poses (N, 6): the solutions, NaN where `converged` is False; iterations (N,): Newton steps
-    taken; residual (N,): max |IK(X) - lambda| at the last iterate, m.
+    poses (N, 6): the solutions, NaN where `converged` is False; converged (N,): status is
+    CONVERGED; status (N,): an `FkStatus` code per posture; iterations (N,): Newton steps taken;
+    residual (N,): max |IK(X) - lambda| at the last iterate, m (small for a branch jump or a
+    solution too far, which are rejected although they solve the equations).
     """
 
     poses: np.ndarray
     converged: np.ndarray
     iterations: np.ndarray
     residual: np.ndarray
+    status: np.ndarray
 
     @property
     def all_converged(self) -> bool:
         return bool(np.all(self.converged))
+
+    @property
+    def branch_jump(self) -> np.ndarray:
+        """Postures (N,) rejected because Newton left the guess's assembly mode (BRANCH_JUMP or
+        TOO_FAR)."""
+        return (self.status == FkStatus.BRANCH_JUMP) | (self.status == FkStatus.TOO_FAR)
+
+
+def default_max_distance(g: Geometry) -> tuple[float, float]:
+    """The default bound on |X - guess| of `forward_kinematics`: (L0 in position, 0.6 rad).
+
+    L0 spans the device's spherical cap from edge to edge up to 30 deg of link tilt (the
+    workspace's default limit is 20 deg: 0.36 m across for the default rig), and 0.6 rad (34 deg)
+    the platform's default orientation limits (+/-6, +/-6, +/-15 deg) edge to edge, so that a
+    guess anywhere in the measurement subspace reaches any posture in it. The other assembly
+    modes found for the reference posture's slider positions (a search from 20,000 guesses) lie
+    more than 1 rad away in orientation or more than 2 L0 in position. A workspace with wider
+    orientation limits needs a wider bound.
+    """
+    return g.L0, 0.6
 
 
 def forward_kinematics(
@@ -98,14 +151,31 @@ def forward_kinematics(
     tol: float = 1e-12,
     max_iter: int = 40,
     max_step: tuple[float, float] = (0.02, 0.05),
+    max_distance: tuple[float, float] | None = None,
 ) -> ForwardResult:
     """Poses (N, 6) whose inverse kinematics is `joints` (N, 6), by damped Newton.
 
     `guess` (N, 6) or (6,) is the starting pose (default: the reference posture
-    (0, 0, L0, 0, 0, 0));
-    the solution found is the one on the branch reachable from it. Each Newton step is limited to
-    `max_step` (metres, radians) and halved until the residual decreases, so the iterate cannot jump
-    to another assembly mode. A posture converges when max |IK(X) - lambda| < tol.
+    (0, 0, L0, 0, 0, 0)); the solution sought is the one in the assembly mode of the guess. Each
+    Newton step is limited to `max_step` (metres, radians) and halved until the residual
+    decreases. A posture converges when max |IK(X) - lambda| < tol and the solution X passes two
+    checks against the guess G (which the step limit alone cannot guarantee):
+
+    - same branch: det(dlambda/dX) has the same sign at X as at G. The determinant vanishes on
+      the parallel (type II) singularities, which separate the assembly modes, so a sign change
+      means the iterate crossed one (status BRANCH_JUMP). A guess on a singularity (det 0) has
+      no branch, and any solution from it is a jump;
+    - within reach: |x - x_G, y - y_G, z - z_G| <= max_distance[0] and every Euler angle within
+      max_distance[1] of the guess's (status TOO_FAR), default `default_max_distance(g)`; pass
+      (inf, inf) to lift the bound. This catches a mode reached around the singularities, or
+      across two of them, which the sign cannot see.
+
+    Each chain's branch of eq. (2) (the slider on the near side of the foot of the perpendicular
+    from B, q > 0) is fixed by `chain_terms` itself: no iterate can switch it, and a chain's
+    branch point q = 0 is the edge of the region where that chain closes, not a door to the
+    other branch. A posture that does not converge or is rejected is returned as NaN with its
+    `status`, never as a wrong pose. Not modelled: cuspidal paths that change assembly mode
+    without meeting a singularity, within the distance bound.
     """
     joints = np.atleast_2d(np.asarray(joints, dtype=float))
     n = joints.shape[0]
@@ -113,9 +183,12 @@ def forward_kinematics(
         x = np.tile([0.0, 0.0, g.L0, 0.0, 0.0, 0.0], (n, 1))
     else:
         x = np.array(np.broadcast_to(np.asarray(guess, dtype=float), (n, 6)))
+    x0 = x.copy()
+    reach = default_max_distance(g) if max_distance is None else max_distance
     iterations = np.zeros(n, dtype=int)
-    converged = np.zeros(n, dtype=bool)
+    status = np.full(n, FkStatus.NO_START, dtype=np.int8)
     residual = np.full(n, np.inf)
+    sign0 = np.zeros(n)  # sign of det J at the guess, set where the first Jacobian is formed
     active = np.flatnonzero(np.all(np.isfinite(joints), axis=1) & np.all(np.isfinite(x), axis=1))
     limit = np.array([max_step[0]] * 3 + [max_step[1]] * 3)
 
@@ -127,17 +200,30 @@ def forward_kinematics(
         return t, f, np.where(np.isfinite(fn), fn, np.inf)
 
     t, f, fn = evaluate(x[active], joints[active])
+    status[active[np.isfinite(fn)]] = FkStatus.NOT_CONVERGED
+    J: np.ndarray | None = None  # the Jacobian of the last step, rows as `active`
     for _ in range(max_iter + 1):
         residual[active] = fn
         done = fn < tol
-        converged[active[done]] = True
+        if np.any(done):
+            hit = active[done]
+            status[hit] = FkStatus.CONVERGED
+            if J is not None:  # postures solved at the guess itself need no check
+                td = ChainTerms(*(getattr(t, fld.name)[done] for fld in dataclasses.fields(t)))
+                with np.errstate(invalid="ignore"):
+                    same = sign0[hit] * np.linalg.det(pose_jacobian(g, x[hit], td)) > 0
+                status[hit[~same]] = FkStatus.BRANCH_JUMP
         keep = ~done & np.isfinite(fn)
         if not np.any(keep):
             break
         active, f, fn = active[keep], f[keep], fn[keep]
         t = ChainTerms(*(getattr(t, fld.name)[keep] for fld in dataclasses.fields(ChainTerms)))
         xa, ja = x[active], joints[active]
+        first = J is None
         J = pose_jacobian(g, xa, t)
+        if first:
+            with np.errstate(invalid="ignore"):
+                sign0[active] = np.sign(np.linalg.det(J))
         step = _solve(J, -f)
         scale = np.max(np.abs(step) / limit, axis=1)
         step /= np.maximum(scale, 1.0)[:, None]
@@ -161,8 +247,15 @@ def forward_kinematics(
         if iterations[active[0]] >= max_iter:
             residual[active] = np.where(np.isfinite(fn), fn, residual[active])
             break
+    solved = np.flatnonzero(status == FkStatus.CONVERGED)
+    dx = x[solved] - x0[solved]
+    far = (np.linalg.norm(dx[:, :3], axis=1) > reach[0]) | (
+        np.max(np.abs(dx[:, 3:]), axis=1) > reach[1]
+    )
+    status[solved[far]] = FkStatus.TOO_FAR
+    converged = status == FkStatus.CONVERGED
     poses = np.where(converged[:, None], x, np.nan)
-    return ForwardResult(poses, converged, iterations, residual)
+    return ForwardResult(poses, converged, iterations, residual, status)
 
 
 def _solve(J: np.ndarray, rhs: np.ndarray) -> np.ndarray:
