@@ -46,7 +46,13 @@ from calib.model import (
 )
 from calib.parameters import PARAMETER_NAMES, ParameterSpace, match_names
 from calib.rotation import wrap_angle
-from calib.statistics import Identifiability, analyse_jacobian, correlation, covariance_from_svd
+from calib.statistics import (
+    Identifiability,
+    analyse_jacobian,
+    correlation,
+    covariance_from_svd,
+    standard_deviations,
+)
 
 log = logging.getLogger(__name__)
 
@@ -84,7 +90,11 @@ class IdentifyOptions:
 @dataclasses.dataclass(frozen=True, eq=False)
 class IdentificationResult:
     """Outcome of `identify`. Vectors are over all 56 parameters in PARAMETER_NAMES order; `std`
-    is NaN for fixed parameters; `correlation` is over the free ones (`free` mask); `noise` is the
+    is NaN for fixed parameters and inf for free ones that the data cannot identify
+    (`identifiable` False: a significant loading on the Jacobian's null space, see
+    `calib.statistics.Identifiability`; their covariances are NaN); `identifiable` is True for
+    the free parameters that are identified; `correlation` is over the free ones (`free` mask,
+    NaN rows for the unidentifiable); `noise` is the
     sensor noise the solve was weighted by; `sigma2` the a-posteriori variance factor of the
     weighted residuals; `residual_ratio` the RMS of each residual component over the RMS its noise
     model predicts (x, y, z, phi for fk; the six sliders for ik-residual): values far from 1 say
@@ -98,6 +108,7 @@ class IdentificationResult:
     p_identified: np.ndarray
     free: np.ndarray
     std: np.ndarray
+    identifiable: np.ndarray
     covariance: np.ndarray
     correlation: np.ndarray
     identifiability: Identifiability
@@ -395,7 +406,15 @@ def identify(
     cov = np.full((len(PARAMETER_NAMES), len(PARAMETER_NAMES)), np.nan)
     cov[np.ix_(free, free)] = cov_free
     std = np.full(len(PARAMETER_NAMES), np.nan)
-    std[free] = np.sqrt(np.clip(np.diag(cov_free), 0.0, None))
+    std[free] = standard_deviations(cov_free)
+    identifiable = np.zeros(len(PARAMETER_NAMES), dtype=bool)
+    identifiable[free] = ident.identifiable
+    if ident.unidentifiable:
+        log.info(
+            "%d parameters are not identifiable from these postures: %s",
+            len(ident.unidentifiable),
+            ", ".join(ident.unidentifiable),
+        )
     elapsed = time.perf_counter() - t0
     log.info(
         "identified %d parameters from %d postures in %.3f s (%s)",
@@ -413,6 +432,7 @@ def identify(
         p_identified=p_hat,
         free=free,
         std=std,
+        identifiable=identifiable,
         covariance=cov,
         correlation=correlation(cov_free),
         identifiability=ident,

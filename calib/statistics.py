@@ -44,12 +44,26 @@ class WeakDirection:
     loadings: tuple[tuple[str, float], ...]
 
 
+NULL_TOL = 1e-6
+"""Norm of a parameter's loadings on the null-space singular vectors above which it is
+unidentifiable (loadings of the unit-norm vectors of the column-scaled Jacobian)."""
+
+
 @dataclasses.dataclass(frozen=True)
 class Identifiability:
     """SVD of the column-scaled identification Jacobian of the free parameters.
 
-    singular_values descend; condition_number = s_max / s_min; rank counts s > rank_tol * s_max;
-    O1 = (s_1 ... s_n)^(1/n) / sqrt(m) (Borm and Menq) on the scaled Jacobian.
+    singular_values descend; condition_number = s_max / s_min (inf when s_min = 0); rank counts
+    s > rank_tol * s_max; O1 = (s_1 ... s_n)^(1/n) / sqrt(m) (Borm and Menq) on the scaled
+    Jacobian; weak: the n_weak smallest singular directions.
+
+    The null space is spanned by the right singular vectors with s <= rank_tol * s_max: moving
+    the parameters along one of them changes no residual to first order, so the data say nothing
+    about it. identifiable (n_free,) is False for a parameter whose loadings on the null space
+    have a norm above NULL_TOL (the parameter moves along an unseen direction: its variance is
+    unbounded, not the truncated figure); `unidentifiable` names them, and `null_directions`
+    gives each null-space vector by its loadings above 0.01 in magnitude. With full rank both
+    are empty.
     """
 
     singular_values: np.ndarray
@@ -58,6 +72,9 @@ class Identifiability:
     n_free: int
     observability_o1: float
     weak: tuple[WeakDirection, ...]
+    identifiable: np.ndarray = dataclasses.field(default_factory=lambda: np.ones(0, dtype=bool))
+    unidentifiable: tuple[str, ...] = ()
+    null_directions: tuple[WeakDirection, ...] = ()
 
 
 def analyse_jacobian(
@@ -68,34 +85,93 @@ def analyse_jacobian(
     n_weak: int = 3,
     n_load: int = 4,
 ) -> tuple[Identifiability, np.ndarray, np.ndarray]:
-    """Identifiability of J (m, n), and the SVD pieces (column scales, Vt) for the covariance."""
+    """Identifiability of J (m, n), and the SVD pieces (column scales, Vt) for the covariance.
+
+    Columns are scaled to unit norm before the SVD, except a column whose norm is at most
+    rank_tol times the largest: that parameter moves no residual (to rounding) and is a null
+    direction of its own, which scaling would hide.
+    """
+    n = J.shape[1]
     scale = np.linalg.norm(J, axis=0)
-    scale[scale == 0] = 1.0
-    _, s, vt = np.linalg.svd(J / scale, full_matrices=False)
-    rank = int(np.sum(s > rank_tol * s[0])) if s.size else 0
-    cond = float(s[0] / s[-1]) if s.size and s[-1] > 0 else float("inf")
+    negligible = scale <= rank_tol * (scale.max() if scale.size else 0.0)
+    scale[negligible] = 1.0
+    Js = J / scale
+    Js[:, negligible] = 0.0
+    # full_matrices so that a Jacobian with fewer rows than columns still yields its null space
+    _, s, vt = np.linalg.svd(Js, full_matrices=J.shape[0] < n)
+    s_all = np.concatenate([s, np.zeros(n - s.size)]) if s.size < n else s
+    rank = int(np.sum(s_all > rank_tol * s_all[0])) if s_all.size and s_all[0] > 0 else 0
+    cond = float(s_all[0] / s_all[-1]) if s_all.size and s_all[-1] > 0 else float("inf")
     with np.errstate(divide="ignore"):
-        o1 = float(np.exp(np.mean(np.log(s))) / np.sqrt(J.shape[0])) if s.size else 0.0
+        o1 = float(np.exp(np.mean(np.log(s_all))) / np.sqrt(J.shape[0])) if s_all.size else 0.0
     weak = []
-    for k in range(1, min(n_weak, len(s)) + 1):
+    for k in range(1, min(n_weak, len(s_all)) + 1):
         v = vt[-k]
         order = np.argsort(-np.abs(v))[:n_load]
-        weak.append(WeakDirection(float(s[-k]), tuple((names[i], float(v[i])) for i in order)))
-    return Identifiability(s, cond, rank, len(names), o1, tuple(weak)), scale, vt
+        weak.append(WeakDirection(float(s_all[-k]), tuple((names[i], float(v[i])) for i in order)))
+    loading = null_space_loading(vt, rank)
+    identifiable = loading <= NULL_TOL
+    null = []
+    for k in range(rank, n):
+        v = vt[k]
+        order = [i for i in np.argsort(-np.abs(v)) if abs(v[i]) >= 0.01]
+        null.append(WeakDirection(float(s_all[k]), tuple((names[i], float(v[i])) for i in order)))
+    ident = Identifiability(
+        s_all,
+        cond,
+        rank,
+        len(names),
+        o1,
+        tuple(weak),
+        identifiable,
+        tuple(nm for nm, ok in zip(names, identifiable, strict=True) if not ok),
+        tuple(null),
+    )
+    return ident, scale, vt
+
+
+def null_space_loading(vt: np.ndarray, rank: int) -> np.ndarray:
+    """Norm (n,) of each parameter's loadings on the right singular vectors beyond `rank`."""
+    return np.sqrt(np.sum(vt[rank:] ** 2, axis=0))
 
 
 def covariance_from_svd(
     J: np.ndarray, scale: np.ndarray, vt: np.ndarray, s: np.ndarray, sigma2: float, rank: int
 ) -> np.ndarray:
-    """sigma2 (J^T J)^-1 from the column-scaled SVD, truncated to the numerical rank."""
+    """sigma2 (J^T J)^-1 from the column-scaled SVD.
+
+    Over the identifiable subspace it is the pseudo-inverse truncated to the numerical rank.
+    A parameter with a loading above NULL_TOL on the null space has unbounded variance: its
+    diagonal entry is inf and its covariances NaN (the truncation would give it a small,
+    false figure). Parameters that are all identifiable get the plain truncated inverse.
+    """
     v = vt[:rank].T / s[:rank]
-    cov_scaled = v @ v.T
-    return sigma2 * cov_scaled / scale[:, None] / scale[None, :]
+    cov = sigma2 * (v @ v.T) / scale[:, None] / scale[None, :]
+    bad = null_space_loading(vt, rank) > NULL_TOL
+    if np.any(bad):
+        cov[bad, :] = np.nan
+        cov[:, bad] = np.nan
+        cov[bad, bad] = np.inf
+    return cov
+
+
+def standard_deviations(cov: np.ndarray) -> np.ndarray:
+    """Square roots of the diagonal of a covariance; inf stays inf (unidentifiable)."""
+    return np.sqrt(np.clip(np.diag(cov), 0.0, None))
 
 
 def correlation(cov: np.ndarray) -> np.ndarray:
-    """Correlation matrix of a covariance matrix (zero variance gives zero rows)."""
+    """Correlation matrix of a covariance matrix.
+
+    Zero variance gives zero rows; an unidentifiable parameter (infinite variance) gives NaN
+    rows and columns, with 1 on the diagonal.
+    """
     sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     with np.errstate(divide="ignore", invalid="ignore"):
         c = cov / sd[:, None] / sd[None, :]
-    return np.nan_to_num(c)
+    unbounded = ~np.isfinite(sd)
+    c = np.nan_to_num(c, nan=0.0, posinf=0.0, neginf=0.0)
+    c[unbounded, :] = np.nan
+    c[:, unbounded] = np.nan
+    c[unbounded, unbounded] = 1.0
+    return c

@@ -30,7 +30,14 @@ class IdentifyReport:
     n_holdout: int
 
     def summary(self) -> dict[str, Any]:
-        """The JSON document (m and rad; intervals [low, high]; NaN written as null)."""
+        """The JSON document (m and rad; intervals [low, high]; NaN and inf written as null).
+
+        A free parameter the data cannot identify has `std` null (its variance is unbounded; JSON
+        has no inf) with `identifiable` false, in `parameters[name]` and in
+        `parameter_identifiable`; `unidentifiable` lists them and `null_directions` gives the
+        parameter combinations the data do not see. A fixed parameter has `std` null,
+        `free` false and `identifiable` null.
+        """
         r = self.result
         out: dict[str, Any] = {
             "run": str(self.run.path),
@@ -58,9 +65,9 @@ class IdentifyReport:
                 "function_evaluations": r.nfev,
                 "cost_history": list(r.cost_history),
                 "sigma2": r.sigma2,
-                "residual_ratio": [float(v) for v in r.residual_ratio],
+                "residual_ratio": [_num(v) for v in r.residual_ratio],
                 "singular_values": [float(s) for s in ident.singular_values],
-                "condition_number": ident.condition_number,
+                "condition_number": _num(ident.condition_number),
                 "rank": ident.rank,
                 "n_free": ident.n_free,
                 "observability_o1": ident.observability_o1,
@@ -74,6 +81,14 @@ class IdentifyReport:
                 "parameter_std": {
                     n: _num(s) for n, s, f in zip(r.names, r.std, r.free, strict=True) if f
                 },
+                "parameter_identifiable": {
+                    n: bool(i) for n, i, f in zip(r.names, r.identifiable, r.free, strict=True) if f
+                },
+                "unidentifiable": list(ident.unidentifiable),
+                "null_directions": [
+                    {"singular_value": w.singular_value, "loadings": dict(w.loadings)}
+                    for w in ident.null_directions
+                ],
                 "parameters": {
                     n: {
                         "nominal": float(p0),
@@ -81,9 +96,16 @@ class IdentifyReport:
                         "change": float(p1 - p0),
                         "std": _num(s),
                         "free": bool(f),
+                        "identifiable": bool(i) if f else None,
                     }
-                    for n, p0, p1, s, f in zip(
-                        r.names, r.p_nominal, r.p_identified, r.std, r.free, strict=True
+                    for n, p0, p1, s, f, i in zip(
+                        r.names,
+                        r.p_nominal,
+                        r.p_identified,
+                        r.std,
+                        r.free,
+                        r.identifiable,
+                        strict=True,
                     )
                 },
                 "elapsed_s": r.elapsed_s,

@@ -59,9 +59,19 @@ def _human(name: str, value: float) -> tuple[float, str]:
     return value * 1e3, "mm"
 
 
+def _std_cell(report: IdentifyReport, i: int) -> str:
+    r = report.result
+    if not r.free[i]:
+        return "fixed"
+    if not r.identifiable[i]:
+        return "unidentifiable"
+    return _fmt(_human(r.names[i], r.std[i])[0])
+
+
 def parameter_table(report: IdentifyReport) -> Table:
     """Nominal, identified, change and std of every parameter; for a simulated run also the true
-    error of the estimate in standard deviations (z)."""
+    error of the estimate in standard deviations (z). A free parameter the data cannot identify
+    shows "unidentifiable" for its std (its variance is unbounded) and no z."""
     r = report.result
     truth = report.true_vector()
     t = Table(title="Parameters", title_justify="left")
@@ -73,10 +83,9 @@ def parameter_table(report: IdentifyReport) -> Table:
     for i, name in enumerate(r.names):
         h0, unit = _human(name, r.p_nominal[i])
         h1, _ = _human(name, r.p_identified[i])
-        hs, _ = _human(name, r.std[i])
-        row = [name, unit, _fmt(h0), _fmt(h1), _fmt(h1 - h0), _fmt(hs) if r.free[i] else "fixed"]
+        row = [name, unit, _fmt(h0), _fmt(h1), _fmt(h1 - h0), _std_cell(report, i)]
         if truth is not None:
-            z = (r.p_identified[i] - truth[i]) / r.std[i] if r.free[i] else float("nan")
+            z = (r.p_identified[i] - truth[i]) / r.std[i] if r.identifiable[i] else float("nan")
             row.append(_fmt(z, 2))
         t.add_row(*row)
     return t
@@ -94,6 +103,17 @@ def identifiability_lines(report: IdentifyReport) -> list[str]:
     for w in ident.weak:
         combo = " ".join(f"{v:+.2f}*{n}" for n, v in w.loadings)
         lines.append(f"  weakest direction (s = {w.singular_value:.4g}): {combo}")
+    if ident.unidentifiable:
+        lines.append(
+            f"  not identifiable from these postures ({len(ident.unidentifiable)}, std "
+            f"unbounded): {', '.join(ident.unidentifiable)}"
+        )
+        for w in ident.null_directions[:5]:
+            combo = " ".join(f"{v:+.2f}*{n}" for n, v in w.loadings[:6])
+            more = f" and {len(w.loadings) - 6} more" if len(w.loadings) > 6 else ""
+            lines.append(f"  unseen direction: {combo}{more}")
+        if len(ident.null_directions) > 5:
+            lines.append(f"  and {len(ident.null_directions) - 5} more unseen directions")
     pairs = r.strongly_correlated()
     if pairs:
         shown = ", ".join(f"{a}~{b} ({c:+.3f})" for a, b, c in pairs[:5])
