@@ -73,6 +73,55 @@ def test_campaign_of_100_postures(rig_name: str, seed: int) -> None:
     assert r.identifiability.observability_o1 > 0
 
 
+# Calibration of the reported standard deviations: the fractions of true parameter errors within
+# 1, 2 and 4 reported sigmas, pooled over campaigns (the errors of one campaign's 56 parameters
+# are correlated, so one campaign alone scatters too much: 0.43 to 0.93 within 1 sigma). For
+# normal errors they are 0.683, 0.954 and 0.99994; these campaigns give 0.713, 0.958, 0.999. The
+# bounds fail sigmas off by 1.5x either way: sigmas halved give 0.41 and 0.71 within 1 and 2
+# sigma, doubled 0.96 and 0.999, off by 1.5x 0.52 and 0.84, or 0.89 and 0.996.
+SIGMA_BANDS = {1.0: (0.58, 0.80), 2.0: (0.90, 0.99), 4.0: (0.99, 1.0)}
+
+
+def sigma_fractions(z: np.ndarray) -> dict[float, float]:
+    """Fraction of |z| below each band's number of sigmas."""
+    return {k: float(np.mean(np.abs(z) < k)) for k in SIGMA_BANDS}
+
+
+def calibration_failures(z: np.ndarray) -> list[str]:
+    """The bands whose fraction of |z| lies outside its bounds (empty: calibrated)."""
+    return [
+        f"{f:.3f} within {k:g} sigma, expected {lo} to {hi}"
+        for (k, (lo, hi)), f in zip(SIGMA_BANDS.items(), sigma_fractions(z).values(), strict=True)
+        if not lo <= f <= hi
+    ]
+
+
+@pytest.fixture(scope="module")
+def pooled_z() -> np.ndarray:
+    """(identified - true) / std of every parameter of 36 campaigns: 3 rigs, 12 seeds each."""
+    zs = []
+    for rig_name, make in RIGS.items():
+        nominal = make()
+        for seed in range(1, 13):
+            camp = synthesize(nominal, 100, seed)
+            r = identify(nominal, camp.measurements.subset(camp.valid))
+            assert r.identifiable.all(), (rig_name, seed)
+            p_true = ParameterSpace(nominal).to_vector(camp.truth)
+            zs.append((r.p_identified - p_true) / r.std)
+    return np.concatenate(zs)
+
+
+def test_standard_deviations_are_calibrated_at_1_2_and_4_sigma(pooled_z: np.ndarray) -> None:
+    assert pooled_z.size == 36 * 56 and np.all(np.isfinite(pooled_z))
+    assert not calibration_failures(pooled_z), sigma_fractions(pooled_z)
+
+
+@pytest.mark.parametrize("factor", [0.5, 2.0, 1 / 1.5, 1.5])
+def test_calibration_check_fails_for_wrong_sigmas(pooled_z: np.ndarray, factor: float) -> None:
+    # reported sigmas scaled by `factor`: z scales by 1 / factor, and the check must see it
+    assert calibration_failures(pooled_z / factor), sigma_fractions(pooled_z / factor)
+
+
 @pytest.mark.parametrize("rig_name", list(RIGS))
 def test_holdout_of_a_larger_campaign(rig_name: str) -> None:
     nominal = RIGS[rig_name]()
