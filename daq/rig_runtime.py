@@ -6,6 +6,12 @@ hardware behind them chosen by `backend` alone.
 - `sim`: a simulated rig in this process on a python-can virtual bus and a pty.
 - `sim-process`: `daq sim serve` in a child process; the endpoints file it writes names the
   socketcand hub and the pty.
+
+Every transport opens within its retry policy (`drivers.connect`); one that cannot is reported
+as InputError naming the rig file and `transports.NAME` (exit status 2: nothing was acquired).
+Driver settings are checked (`drivers.registry.check_settings`) before anything is opened or
+started, and reported as `devices.NAME.settings.KEY`. Nothing here blocks the event loop or
+leaves a thread that `asyncio.run` would wait for: cancellation (SIGINT) ends `connect` at once.
 """
 
 from __future__ import annotations
@@ -15,21 +21,22 @@ import contextlib
 import json
 import logging
 import os
+import stat
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 from typing import Any
 
-import serial
-
 from calib import InputError
 from daq.rigfile import CanTransportSpec, Rig, SerialTransportSpec
 from drivers.base import Driver
-from drivers.can_transport import CanTransport, TransportError
+from drivers.can_transport import CanTransport
 from drivers.clock import Clock, ScaledClock
-from drivers.registry import factory
+from drivers.connect import ConnectError
+from drivers.registry import check_settings, factory
 from drivers.serial_transport import SerialTransport
+from drivers.settings import SettingsError
 
 log = logging.getLogger(__name__)
 
@@ -55,12 +62,23 @@ class ConnectedRig:
         if self.sim is not None:
             await self.sim.stop()
         if self.child is not None:
-            self.child.terminate()
-            try:
-                await asyncio.to_thread(self.child.wait, 5)
-            except subprocess.TimeoutExpired:
-                self.child.kill()
+            await _end_child(self.child)
         self.workdir.cleanup()
+
+
+async def _end_child(child: subprocess.Popen[bytes], grace: float = 5.0) -> None:
+    """Terminate a child process, waiting for it (without blocking the loop) `grace` s before
+    killing it."""
+    if child.poll() is None:
+        child.terminate()
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + grace
+    while child.poll() is None and loop.time() < deadline:
+        await asyncio.sleep(0.02)
+    if child.poll() is None:
+        child.kill()
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            child.wait(1.0)
 
 
 async def _spawn_serve(
@@ -82,30 +100,45 @@ async def _spawn_serve(
     )
     loop = asyncio.get_running_loop()
     deadline = loop.time() + timeout
-    while not endpoints.exists():
-        if child.poll() is not None:
-            raise InputError(
-                str(rig.path), "backend", f"daq sim serve exited with status {child.returncode}"
-            )
-        if loop.time() > deadline:
-            child.kill()
-            raise InputError(
-                str(rig.path), "backend", "daq sim serve did not publish its endpoints"
-            )
-        await asyncio.sleep(0.05)
-    return child, json.loads(endpoints.read_text())
+    try:
+        while not endpoints.exists():
+            if child.poll() is not None:
+                raise InputError(
+                    str(rig.path), "backend", f"daq sim serve exited with status {child.returncode}"
+                )
+            if loop.time() > deadline:
+                raise InputError(
+                    str(rig.path), "backend", "daq sim serve did not publish its endpoints"
+                )
+            await asyncio.sleep(0.05)
+        return child, read_endpoints(endpoints)
+    except BaseException:
+        await _end_child(child, grace=1.0)
+        raise
 
 
 def read_endpoints(path: str | Path) -> dict[str, Any]:
-    """An endpoints file of `daq sim serve`; InputError names what is missing."""
+    """An endpoints file of `daq sim serve`; InputError names what is missing or wrong. Only a
+    regular file is opened (a FIFO would block)."""
     path = Path(path)
     try:
-        doc = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise InputError(str(path), "", f"not a readable endpoints file: {exc}") from None
+        if not stat.S_ISREG(path.stat().st_mode):
+            raise InputError(str(path), "", "not a regular file, expected an endpoints file")
+        doc = json.loads(path.read_bytes().decode("utf-8"))
+    except FileNotFoundError:
+        raise InputError(str(path), "", "no such file") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        raise InputError(str(path), "", f"not a readable endpoints file: {why}") from None
+    if not isinstance(doc, dict):
+        raise InputError(str(path), "", "expected a JSON object with 'can' and 'serial'")
     for key in ("can", "serial"):
         if key not in doc:
             raise InputError(str(path), key, "missing endpoint")
+    if not isinstance(doc["can"], dict) or not isinstance(doc["can"].get("interface"), str):
+        raise InputError(str(path), "can", "expected an object with an 'interface'")
+    if not isinstance(doc["serial"], str):
+        raise InputError(str(path), "serial", "expected the path of the serial port")
     return doc
 
 
@@ -115,9 +148,16 @@ async def connect(
     """Open every transport and driver of the rig (starting its simulator when asked to).
 
     `endpoints` (from `daq sim serve`) overrides the transports with a running simulator's.
-    Bad configuration raises InputError naming the rig file and the key.
+    Bad configuration, or a transport that cannot be opened, raises InputError naming the rig
+    file and the key.
     """
     spec = rig.spec
+    for name, dev in spec.devices.items():
+        try:
+            check_settings(dev.driver, dev.settings)
+        except SettingsError as exc:
+            key = f"devices.{name}.settings.{exc.key}"
+            raise InputError(str(rig.path), key, exc.problem) from None
     clock = clock or ScaledClock(spec.sim.speed if spec.backend != "hardware" else 1.0)
     conn = ConnectedRig(rig, clock)
     try:
@@ -134,27 +174,27 @@ async def connect(
             if isinstance(t, CanTransportSpec):
                 cfg = endpoints["can"] if endpoints else t.bus_config()
                 tr: CanTransport | SerialTransport = CanTransport(name, cfg, clock)
-                try:
-                    await tr.open()
-                except TransportError as exc:
-                    raise InputError(str(rig.path), key, str(exc)) from None
             else:
                 assert isinstance(t, SerialTransportSpec)
                 port = endpoints["serial"] if endpoints else t.port
                 if not os.path.exists(port):
                     raise InputError(str(rig.path), f"{key}.port", f"{port} does not exist")
                 tr = SerialTransport(name, port, clock, baudrate=t.baudrate)
-                try:
-                    await tr.open()
-                except (OSError, serial.SerialException) as exc:
-                    raise InputError(
-                        str(rig.path), f"{key}.port", f"cannot open {port}: {exc}"
-                    ) from None
+                key = f"{key}.port"
+            try:
+                await tr.open()
+            except ConnectError as exc:
+                raise InputError(
+                    str(rig.path), key, f"cannot open {exc.endpoint}: {exc.reason}"
+                ) from None
             conn.transports[name] = tr
         for name, dev in spec.devices.items():
             make = factory(dev.driver)
             try:
                 driver = make(name, conn.transports[dev.transport], clock, **dev.settings)
+            except SettingsError as exc:
+                key = f"devices.{name}.settings.{exc.key}"
+                raise InputError(str(rig.path), key, exc.problem) from None
             except (TypeError, ValueError) as exc:
                 raise InputError(str(rig.path), f"devices.{name}.settings", str(exc)) from None
             await driver.open()

@@ -1,10 +1,24 @@
 """The driver protocol and the machinery its implementations share: subscribers, latest values,
-per-channel health with staleness, sequence, stuck-value and step checks.
+per-channel health with staleness, sequence, duplicate, stuck-value and step checks.
 
 A driver is anything that matches `Driver` (a runtime-checkable Protocol). `DriverBase` is the
 common implementation: a subclass converts its frames or bytes and calls `_sample`, and the base
-decides validity. A value is valid only when it is fresh, its frame carried no fault, its
-sequence counter did not jump, and it passed the stuck and step checks.
+decides validity. A value is valid only when it is fresh, its frame carried no fault, it lies in
+the sensor's range, its sequence counter did not jump, and it passed the stuck and step checks.
+
+Staleness: a watchdog checks every `check_interval` clock seconds (a tenth of the stale limit,
+at least one period) and declares a channel stale once it has been silent for more than
+`stale_periods` periods, counted from its last sample or, for a channel that never delivered,
+from the driver's start. So a Stale event comes at most `limit + check_interval` after the
+silence began, by the watchdog's schedule; `Stale.late` says how much later the host actually ran
+that check. When the host itself stalls (a check runs more than half the limit late), silence is
+counted afresh from the end of the stall: frames waiting in a socket or queue while this process
+was not running are not a silent device. Not detected: a device that keeps sending the same
+sequence number forever reads as duplicates, then as stale.
+
+Subscriber queues are bounded by their owner; what a full queue refuses is counted per channel
+(`dropped_readings`, `dropped_events` in `health()`) and logged once per queue, never lost
+silently.
 """
 
 from __future__ import annotations
@@ -13,12 +27,14 @@ import asyncio
 import contextlib
 import dataclasses
 import logging
+import math
 import time
 from typing import Any, Protocol, runtime_checkable
 
 from drivers.clock import Clock
 from drivers.events import (
     DeviceFault,
+    DuplicateFrame,
     HealthEvent,
     NoiseBurst,
     ParseError,
@@ -60,14 +76,19 @@ class ChannelHealth:
 
     status: Status = "starting"
     last_clock: float | None = None
-    first_clock: float | None = None
+    last_source: float | None = None
+    first_source: float | None = None
     samples: int = 0
     valid_samples: int = 0
     gaps: int = 0
     missed: int = 0
+    duplicates: int = 0
     parse_errors: int = 0
+    partial_lines: int = 0
     faults: int = 0
     stale_events: int = 0
+    dropped_readings: int = 0
+    dropped_events: int = 0
     last_seq: int | None = None
     last_raw: Any = None
     same_raw: int = 0
@@ -80,25 +101,48 @@ class ChannelHealth:
     window_samples: int = 0
     window_rate: float | None = None
 
-    def count(self, t_clock: float) -> None:
-        """Count a sample; the rate is measured over windows of one clock second."""
+    def count(self, t_clock: float, t_source: float) -> None:
+        """Count a sample; the rate is measured in source time over windows of one second."""
         self.samples += 1
-        if self.first_clock is None:
-            self.first_clock = self.window_start = t_clock
-        self.last_clock = t_clock
+        if self.first_source is None:
+            self.first_source = self.window_start = t_source
+        self.last_clock, self.last_source = t_clock, t_source
         assert self.window_start is not None
-        if t_clock - self.window_start >= 1.0:
-            self.window_rate = (self.samples - self.window_samples) / (t_clock - self.window_start)
-            self.window_start, self.window_samples = t_clock, self.samples
+        if t_source - self.window_start >= 1.0:
+            self.window_rate = (self.samples - self.window_samples) / (t_source - self.window_start)
+            self.window_start, self.window_samples = t_source, self.samples
 
     def rate(self) -> float:
-        """Samples per clock second over the last full window (since the first sample before)."""
+        """Samples per second of source time over the last full window (since the first sample
+        before there is one)."""
         if self.window_rate is not None:
             return self.window_rate
-        if self.samples < 2 or self.last_clock is None or self.first_clock is None:
+        if self.samples < 2 or self.last_source is None or self.first_source is None:
             return 0.0
-        span = self.last_clock - self.first_clock
+        span = self.last_source - self.first_source
         return (self.samples - 1) / span if span > 0 else 0.0
+
+
+def _check_base(
+    period: float, stale_periods: float, stuck_samples: int, max_step: float | None, seq_bits: int
+) -> None:
+    """Refuse parameters that would divide by zero or never fire (ValueError naming them)."""
+    if isinstance(period, bool) or not (isinstance(period, int | float) and period > 0):
+        raise ValueError(f"period: got {period!r}, expected a number of seconds > 0")
+    if not math.isfinite(period):
+        raise ValueError(f"period: got {period!r}, expected a finite number of seconds")
+    if isinstance(stale_periods, bool) or not isinstance(stale_periods, int | float):
+        raise ValueError(f"stale_periods: got {stale_periods!r}, expected a number >= 1")
+    if not (math.isfinite(stale_periods) and stale_periods >= 1):
+        raise ValueError(f"stale_periods: got {stale_periods!r}, expected a finite number >= 1")
+    if isinstance(stuck_samples, bool) or not isinstance(stuck_samples, int) or stuck_samples < 0:
+        raise ValueError(f"stuck_samples: got {stuck_samples!r}, expected an integer >= 0")
+    if max_step is not None and not (
+        isinstance(max_step, int | float) and math.isfinite(max_step) and max_step > 0
+    ):
+        raise ValueError(f"max_step: got {max_step!r}, expected a finite number > 0 or None")
+    if isinstance(seq_bits, bool) or not isinstance(seq_bits, int) or not 0 <= seq_bits <= 32:
+        raise ValueError(f"seq_bits: got {seq_bits!r}, expected an integer in 0..32")
 
 
 class DriverBase:
@@ -109,6 +153,8 @@ class DriverBase:
     stuck channel (0: never); max_step: largest plausible change between two samples in SI units
     (None: no check); seq_bits: width of the frames' sequence counter (0: none).
     """
+
+    REANCHOR = 5  # samples that must agree before a suspect channel is trusted again
 
     def __init__(
         self,
@@ -122,20 +168,25 @@ class DriverBase:
         max_step: float | None = None,
         seq_bits: int = 8,
     ) -> None:
+        _check_base(period, stale_periods, stuck_samples, max_step, seq_bits)
         self.name = name
         self.channels = channels
         self.clock = clock
-        self.period = period
-        self.stale_periods = stale_periods
+        self.period = float(period)
+        self.stale_periods = float(stale_periods)
         self.stuck_samples = stuck_samples
         self.max_step = max_step
         self.seq_bits = seq_bits
+        self.stale_limit = self.stale_periods * self.period
+        self.check_interval = max(self.period, self.stale_limit / 10.0)
         self._health = {ch: ChannelHealth() for ch in channels}
         self._latest: dict[str, Reading] = {}
         self._readers: list[asyncio.Queue[Reading]] = []
         self._listeners: list[asyncio.Queue[HealthEvent]] = []
+        self._warned: set[int] = set()
         self._watchdog: asyncio.Task[None] | None = None
-        self.dropped_readings = 0
+        self._count_from = 0.0  # clock time silence is counted from when nothing came since
+        self._transport_down = False
 
     # -- the Driver protocol -----------------------------------------------------------------
     def subscribe(self, maxsize: int = 0) -> asyncio.Queue[Reading]:
@@ -160,22 +211,30 @@ class DriverBase:
         return r
 
     def health(self) -> dict[str, dict[str, Any]]:
+        """Per channel: status, rate (per second of source time), counters of samples and of
+        every kind of problem, and `t_last`, the source time of the last sample (None before)."""
         return {
             ch: {
                 "status": h.status,
                 "rate_hz": h.rate(),
                 "samples": h.samples,
                 "valid_samples": h.valid_samples,
+                "t_last": h.last_source,
                 "gaps": h.gaps,
                 "missed": h.missed,
+                "duplicates": h.duplicates,
                 "parse_errors": h.parse_errors,
+                "partial_lines": h.partial_lines,
                 "faults": h.faults,
                 "stale_events": h.stale_events,
+                "dropped_readings": h.dropped_readings,
+                "dropped_events": h.dropped_events,
             }
             for ch, h in self._health.items()
         }
 
     async def open(self) -> None:
+        self._count_from = self.clock.now()
         self._watchdog = asyncio.get_running_loop().create_task(
             self._watch(), name=f"watchdog:{self.name}"
         )
@@ -188,11 +247,23 @@ class DriverBase:
             self._watchdog = None
 
     # -- for subclasses --------------------------------------------------------------------------
+    def _refused(self, q: asyncio.Queue[Any], what: str) -> None:
+        if id(q) not in self._warned:
+            self._warned.add(id(q))
+            log.warning(
+                "%s: a subscriber's queue of %s is full; what it refuses is counted in health()",
+                self.name,
+                what,
+            )
+
     def _emit(self, ev: HealthEvent) -> None:
         log.debug("%s", ev)
         for q in self._listeners:
-            with contextlib.suppress(asyncio.QueueFull):
+            try:
                 q.put_nowait(ev)
+            except asyncio.QueueFull:
+                self._health[ev.channel].dropped_events += 1
+                self._refused(q, "events")
 
     def _publish(self, r: Reading) -> None:
         self._latest[r.channel] = r
@@ -200,30 +271,35 @@ class DriverBase:
             try:
                 q.put_nowait(r)
             except asyncio.QueueFull:
-                self.dropped_readings += 1
+                self._health[r.channel].dropped_readings += 1
+                self._refused(q, "readings")
 
     def _set_status(self, ch: str, status: Status, t_clock: float, t_host: float) -> None:
         h = self._health[ch]
         if status == "ok" and h.status not in ("ok", "starting"):
-            self._emit(Recovered(self.name, ch, t_clock, t_host, previous=h.status))
+            self._emit(Recovered(self.name, ch, t_clock, t_host, h.last_source, previous=h.status))
         h.status = status
 
-    def _check_seq(self, ch: str, seq: int | None, t_clock: float, t_host: float) -> bool:
-        """False (and a SequenceGap event) when frames were lost before this one."""
+    def _check_seq(
+        self, ch: str, seq: int | None, t_clock: float, t_host: float, t_src: float
+    ) -> bool:
+        """Sequence check: a jump is reported (SequenceGap) and the frame is used; a repeat of the
+        last number is reported (DuplicateFrame) and the frame is not used (False)."""
         h = self._health[ch]
         if seq is None or not self.seq_bits:
             return True
-        ok = True
         if h.last_seq is not None:
             step = (seq - h.last_seq) % (1 << self.seq_bits)
+            if step == 0:
+                h.duplicates += 1
+                self._emit(DuplicateFrame(self.name, ch, t_clock, t_host, t_src, seq=seq))
+                return False
             if step != 1:
-                missed = (step - 1) % (1 << self.seq_bits)
                 h.gaps += 1
-                h.missed += missed
-                self._emit(SequenceGap(self.name, ch, t_clock, t_host, missed=missed))
-                ok = False
+                h.missed += step - 1
+                self._emit(SequenceGap(self.name, ch, t_clock, t_host, t_src, missed=step - 1))
         h.last_seq = seq
-        return ok
+        return True
 
     def _sample(
         self,
@@ -235,16 +311,20 @@ class DriverBase:
         *,
         seq: int | None = None,
         fault: str | None = None,
-    ) -> Reading:
-        """Record one converted sample of channel ch and publish it with its validity."""
+        t_source: float | None = None,
+    ) -> Reading | None:
+        """Record one converted sample of channel ch and publish it with its validity; a
+        duplicated frame is counted and reported but not published (None)."""
+        t_src = t_clock if t_source is None else t_source
+        if not self._check_seq(ch, seq, t_clock, t_host, t_src):
+            return None
         h = self._health[ch]
-        h.count(t_clock)
-        self._check_seq(ch, seq, t_clock, t_host)  # lost frames are reported; this one is fresh
+        h.count(t_clock, t_src)
         status: Status = "ok"
         if fault:
             h.faults += 1
             if h.status != "fault":
-                self._emit(DeviceFault(self.name, ch, t_clock, t_host, detail=fault))
+                self._emit(DeviceFault(self.name, ch, t_clock, t_host, t_src, detail=fault))
             status = "fault"
         if raw == h.last_raw:
             h.same_raw += 1
@@ -253,13 +333,13 @@ class DriverBase:
         h.last_raw = raw
         if status == "ok" and self.stuck_samples and h.same_raw >= self.stuck_samples:
             if h.same_raw == self.stuck_samples:
-                self._emit(StuckValue(self.name, ch, t_clock, t_host, samples=h.same_raw))
+                self._emit(StuckValue(self.name, ch, t_clock, t_host, t_src, samples=h.same_raw))
             status = "fault"
         was_suspect = h.suspect > 0
         if status == "ok" and self.max_step is not None and not self._plausible(h, value):
             if not was_suspect and h.suspect:
                 step = abs(value - (h.last_good or 0.0))
-                self._emit(NoiseBurst(self.name, ch, t_clock, t_host, step=step))
+                self._emit(NoiseBurst(self.name, ch, t_clock, t_host, t_src, step=step))
             status = "fault"
         h.last_value = value
         self._set_status(ch, status, t_clock, t_host)
@@ -267,11 +347,9 @@ class DriverBase:
         if valid:
             h.valid_samples += 1
             h.last_good = value
-        r = Reading(self.name, ch, float(value), raw, t_clock, t_host, valid, status)
+        r = Reading(self.name, ch, float(value), raw, t_clock, t_host, valid, status, t_src)
         self._publish(r)
         return r
-
-    REANCHOR = 5  # samples that must agree before a suspect channel is trusted again
 
     def _plausible(self, h: ChannelHealth, value: float) -> bool:
         """Step check against the last valid value.
@@ -300,29 +378,61 @@ class DriverBase:
         h.suspect = self.REANCHOR
         return False
 
-    def _parse_error(self, ch: str, text: str, t_clock: float, t_host: float) -> None:
-        self._health[ch].parse_errors += 1
-        self._emit(ParseError(self.name, ch, t_clock, t_host, text=text[:80]))
+    def _parse_error(
+        self, ch: str, text: str, t_clock: float, t_host: float, *, partial: bool = False
+    ) -> None:
+        h = self._health[ch]
+        h.parse_errors += 1
+        if partial:
+            h.partial_lines += 1
+        self._emit(
+            ParseError(self.name, ch, t_clock, t_host, t_clock, text=text[:80], partial=partial)
+        )
 
     def on_transport_down(self, detail: str, t_clock: float, t_host: float) -> None:
+        self._transport_down = True
         for ch in self.channels:
             self._health[ch].status = "disconnected"
             self._emit(TransportDown(self.name, ch, t_clock, t_host, detail=detail))
 
     def on_transport_up(self, t_clock: float, t_host: float) -> None:
-        """The transport is back; channels recover with their next valid sample."""
+        """The transport is back; channels recover with their next valid sample, and silence is
+        counted from now (a channel that stays silent goes stale)."""
+        self._transport_down = False
+        self._count_from = max(self._count_from, t_clock)
+
+    def _check_stale(self, now: float, late: float) -> None:
+        """One watchdog check at clock time `now`, run `late` clock seconds after its schedule."""
+        if late > self.stale_limit / 2:
+            self._count_from = now  # this process was not running: frames may be waiting
+            return
+        for ch, h in self._health.items():
+            if h.status == "stale" or (h.status == "disconnected" and self._transport_down):
+                continue
+            since = max(h.last_clock if h.last_clock is not None else -math.inf, self._count_from)
+            silent = now - since
+            if silent > self.stale_limit:
+                h.status = "stale"
+                h.stale_events += 1
+                ev = Stale(
+                    self.name,
+                    ch,
+                    now,
+                    time.time(),
+                    None,
+                    periods=silent / self.period,
+                    silent_since=since,
+                    late=late,
+                )
+                self._emit(ev)
 
     async def _watch(self) -> None:
-        """Mark channels stale after `stale_periods` periods of silence (checked every period)."""
-        limit = self.stale_periods * self.period
+        """Run `_check_stale` every `check_interval`, on a fixed schedule of clock time."""
+        due = self.clock.now() + self.check_interval
         while True:
-            await self.clock.sleep(self.period)
+            await self.clock.sleep(due - self.clock.now())
             now = self.clock.now()
-            for ch, h in self._health.items():
-                if h.last_clock is None or h.status in ("stale", "disconnected"):
-                    continue
-                silent = now - h.last_clock
-                if silent > limit:
-                    h.status = "stale"
-                    h.stale_events += 1
-                    self._emit(Stale(self.name, ch, now, time.time(), periods=silent / self.period))
+            self._check_stale(now, max(0.0, now - due))
+            due += self.check_interval
+            if due <= now:  # a stall: the checks that were due are gone, count from here
+                due = now + self.check_interval

@@ -4,18 +4,31 @@
 opens any python-can bus (virtual, socketcand, socketcan, slcan, ...). Received frames are
 dispatched by arbitration id to handlers registered by drivers, in the event loop's thread.
 
+Opening is bounded (`drivers.connect`): a deadline in clock time for the whole open, a counted
+number of attempts with growing pauses, one warning per retry, `ConnectError` naming the
+transport and its endpoint at the end, and cancellation answered at once. For socketcand the
+server's `< hi >` is first awaited on a socket of our own with a timeout; python-can's client is
+created only after that, in a named thread that is abandoned if it does not return in time.
+python-can's own "Failed to connect" and "Got incomplete message" warnings are dropped (the first
+floods hundreds of thousands of lines while it spins, the second fires at every 1024-byte read
+that splits a frame).
+
 python-can's buses have blocking `recv`; neither the virtual nor the socketcand bus offers a file
 descriptor for the event loop. So each transport runs one explicit, named reader thread that does
-nothing but `bus.recv` and hand frames to the loop. A failure of that thread is not silent: it is
-delivered to the loop, logged, and reported to every handler's `on_transport_down`. What is not
-detected here: a socketcand server that died while the client keeps spinning (its recv returns
-nothing) - the drivers see that as silence and report their channels stale.
+nothing but `bus.recv` and hand the frames it finds waiting, in batches, to the loop. A failure
+of that thread is not silent: it is delivered to the loop, logged, and reported to every
+handler's `on_transport_down`. What is not detected here: a socketcand server that died while the
+client keeps spinning (its recv returns nothing) - the drivers see that as silence and report
+their channels stale.
+
+Frame timestamps: a sent frame that carries none is stamped with the host's wall time, and a
+virtual bus keeps the sender's stamps (`preserve_timestamps`), as real interfaces stamp frames at
+their source. `source_time` turns a received frame's stamp into clock time.
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import threading
 import time
@@ -25,21 +38,61 @@ from typing import Any, Protocol
 import can
 
 from drivers.clock import Clock
+from drivers.connect import (
+    ConnectError,
+    PermanentError,
+    RetryPolicy,
+    TransportError,
+    call_in_thread,
+    open_with_retries,
+    socketcand_greeting,
+)
 from drivers.tap import RawRecord, Taps
+
+__all__ = ["CanTransport", "ConnectError", "FrameHandler", "TransportError", "source_time"]
 
 log = logging.getLogger(__name__)
 
+BATCH = 512  # frames handed to the loop in one call at most
+MAX_STAMP_AGE = 60.0  # wall seconds: an older (or much newer) frame stamp is not believed
 
-class _IncompleteFrameFilter(logging.Filter):
-    """python-can's socketcand client warns on every TCP read that splits a frame, which TCP does
-    routinely at kHz rates; it then waits for the rest. Only that message is dropped."""
+
+class _SocketcandNoise(logging.Filter):
+    """Drops python-can socketcand warnings that repeat without limit and say nothing new."""
 
     def filter(self, record: logging.LogRecord) -> bool:
-        return "Got incomplete message" not in record.getMessage()
+        text = record.getMessage()
+        return not text.startswith(("Got incomplete message", "Failed to connect to server"))
 
 
 _SOCKETCAND_LOG = logging.getLogger("can.interfaces.socketcand.socketcand")
-_FILTER = _IncompleteFrameFilter()
+_FILTER = _SocketcandNoise()
+
+
+def source_time(msg: can.Message, clock: Clock) -> float | None:
+    """The clock time at which a received frame was stamped at its source (None when it carries
+    no believable stamp: none, or one more than a minute off the host's wall clock)."""
+    stamp = msg.timestamp
+    if not stamp:
+        return None
+    wall, now = time.time(), clock.now()
+    age = wall - stamp
+    if not -1.0 < age < MAX_STAMP_AGE:
+        return None
+    return now - age * clock.speed
+
+
+def endpoint(config: dict[str, Any]) -> str:
+    """Where a bus configuration points, in the rig file's terms."""
+    interface = config.get("interface", "?")
+    channel = config.get("channel", "")
+    if interface == "socketcand":
+        return f"socketcand at {config.get('host')}:{config.get('port')} (channel {channel})"
+    if interface == "socketcan":
+        return f"SocketCAN interface {channel}"
+    if interface == "virtual":
+        return f"virtual bus {channel}"
+    return f"{interface} bus {channel}".rstrip()
 
 
 class FrameHandler(Protocol):
@@ -50,20 +103,22 @@ class FrameHandler(Protocol):
     def on_transport_down(self, detail: str, t_clock: float, t_host: float) -> None: ...
 
 
-class TransportError(RuntimeError):
-    """A transport could not be opened or used."""
-
-
 class CanTransport:
     """One python-can bus shared by the drivers of the devices on it."""
 
     def __init__(
-        self, name: str, config: dict[str, Any], clock: Clock, open_timeout: float = 15.0
+        self,
+        name: str,
+        config: dict[str, Any],
+        clock: Clock,
+        policy: RetryPolicy | None = None,
     ) -> None:
         self.name = name
         self.config = dict(config)
+        if self.config.get("interface") == "virtual":
+            self.config.setdefault("preserve_timestamps", True)
         self.clock = clock
-        self.open_timeout = open_timeout
+        self.policy = policy or RetryPolicy()
         self.taps = Taps(name)
         self.bus: can.BusABC | None = None
         self._handlers: dict[int, list[FrameHandler]] = {}
@@ -75,6 +130,10 @@ class CanTransport:
         self.frames_tx = 0
         self.error: str | None = None
 
+    @property
+    def what(self) -> str:
+        return f"CAN transport {self.name!r}"
+
     def subscribe(self, ids: Iterable[int] | None, handler: FrameHandler) -> None:
         """Deliver frames with these arbitration ids (None: every frame) to handler."""
         if ids is None:
@@ -83,18 +142,48 @@ class CanTransport:
         for i in ids:
             self._handlers.setdefault(int(i), []).append(handler)
 
+    async def _attempt(self, remaining: float) -> can.BusABC:
+        """One try at opening the bus within `remaining` clock seconds."""
+        wall = remaining / self.clock.speed
+        loop = asyncio.get_running_loop()
+        start = loop.time()
+        if self.config.get("interface") == "socketcand":
+            host, port = self.config.get("host"), self.config.get("port")
+            if not isinstance(host, str) or not isinstance(port, int):
+                raise PermanentError("socketcand needs a host (string) and a port (integer)")
+            await socketcand_greeting(host, port, wall)
+
+        def create() -> can.BusABC:
+            return can.Bus(**self.config)
+
+        def discard(bus: can.BusABC) -> None:
+            bus.shutdown()
+
+        try:
+            return await call_in_thread(
+                create,
+                name=f"can-open:{self.name}",
+                timeout=max(wall - (loop.time() - start), 0.01),
+                discard=discard,
+            )
+        except TimeoutError:
+            raise TimeoutError("python-can did not finish opening the bus in time") from None
+        except (ImportError, TypeError, ValueError, NotImplementedError) as exc:
+            raise PermanentError(str(exc)) from None
+
     async def open(self) -> None:
-        """Create the bus (in a worker, since some interfaces block while connecting) and start
-        the reader thread. Raises TransportError with the interface's own message on failure."""
+        """Open the bus within the retry policy and start the reader thread; raises ConnectError
+        naming the transport and its endpoint when it cannot."""
         self._loop = asyncio.get_running_loop()
         if self.config.get("interface") == "socketcand" and _FILTER not in _SOCKETCAND_LOG.filters:
             _SOCKETCAND_LOG.addFilter(_FILTER)
-        try:
-            self.bus = await asyncio.wait_for(
-                asyncio.to_thread(lambda: can.Bus(**self.config)), timeout=self.open_timeout
-            )
-        except (TimeoutError, OSError, can.CanError, ValueError, ImportError) as exc:
-            raise TransportError(f"{self.name}: cannot open CAN bus {self.config}: {exc}") from None
+        self.bus = await open_with_retries(
+            self._attempt,
+            subject=self.what,
+            endpoint=endpoint(self.config),
+            clock=self.clock,
+            policy=self.policy,
+        )
         self._stop.clear()
         self._thread = threading.Thread(
             target=self._reader, name=f"can-rx:{self.name}", daemon=True
@@ -107,26 +196,34 @@ class CanTransport:
         try:
             while not self._stop.is_set():
                 msg = bus.recv(timeout=0.05)
-                if msg is not None:
-                    loop.call_soon_threadsafe(self._dispatch, msg, time.time())
+                if msg is None:
+                    continue
+                t_host = time.time()
+                batch = [msg]
+                while len(batch) < BATCH and (more := bus.recv(timeout=0)) is not None:
+                    batch.append(more)
+                loop.call_soon_threadsafe(self._dispatch, batch, t_host)
         except Exception as exc:  # reported to the loop, never swallowed
             if not self._stop.is_set():
-                with contextlib.suppress(RuntimeError):
+                try:
                     loop.call_soon_threadsafe(self._down, f"{type(exc).__name__}: {exc}")
+                except RuntimeError:  # the loop is closed already
+                    log.error("CAN transport %s failed after its loop closed: %s", self.name, exc)
 
-    def _dispatch(self, msg: can.Message, t_host: float) -> None:
-        self.frames_rx += 1
+    def _dispatch(self, batch: list[can.Message], t_host: float) -> None:
         t_clock = self.clock.now()
-        if self.taps:
-            self.taps.emit(
-                RawRecord(
-                    self.name, "can", "rx", t_host, t_clock, bytes(msg.data), msg.arbitration_id
+        self.frames_rx += len(batch)
+        for msg in batch:
+            if self.taps:
+                self.taps.emit(
+                    RawRecord(
+                        self.name, "can", "rx", t_host, t_clock, bytes(msg.data), msg.arbitration_id
+                    )
                 )
-            )
-        for h in self._handlers.get(msg.arbitration_id, ()):
-            h.on_frame(msg, t_clock, t_host)
-        for h in self._all:
-            h.on_frame(msg, t_clock, t_host)
+            for h in self._handlers.get(msg.arbitration_id, ()):
+                h.on_frame(msg, t_clock, t_host)
+            for h in self._all:
+                h.on_frame(msg, t_clock, t_host)
 
     def _down(self, detail: str) -> None:
         self.error = detail
@@ -140,14 +237,17 @@ class CanTransport:
                     h.on_transport_down(detail, t_clock, t_host)
 
     def send(self, msg: can.Message) -> None:
-        """Send one frame; a failing bus is reported to the handlers and raised (TransportError)."""
+        """Send one frame (stamped with the wall time if it carries no stamp); a failing bus is
+        reported to the handlers and raised (TransportError)."""
         if self.bus is None:
-            raise TransportError(f"{self.name}: not open")
+            raise TransportError(f"{self.what}: not open")
+        if not msg.timestamp:
+            msg.timestamp = time.time()
         try:
             self.bus.send(msg)
         except (OSError, can.CanError) as exc:
             self._down(f"{type(exc).__name__}: {exc}")
-            raise TransportError(f"{self.name}: send failed: {exc}") from None
+            raise TransportError(f"{self.what}: send failed: {exc}") from None
         self.frames_tx += 1
         if self.taps:
             self.taps.emit(
@@ -163,11 +263,20 @@ class CanTransport:
             )
 
     async def close(self) -> None:
+        """Stop the reader thread (waiting for it at most 2 s, without blocking the loop) and
+        shut the bus down."""
         self._stop.set()
-        if self._thread is not None:
-            await asyncio.to_thread(self._thread.join, 2.0)
-            self._thread = None
+        thread, self._thread = self._thread, None
+        if thread is not None:
+            loop = asyncio.get_running_loop()
+            deadline = loop.time() + 2.0
+            while thread.is_alive() and loop.time() < deadline:
+                await asyncio.sleep(0.01)
+            if thread.is_alive():
+                log.warning("CAN transport %s: reader thread did not stop in 2 s", self.name)
         if self.bus is not None:
-            with contextlib.suppress(Exception):
+            try:
                 self.bus.shutdown()
+            except Exception as exc:  # a bus that fails to shut down is reported, not raised
+                log.warning("CAN transport %s: shutdown failed: %s", self.name, exc)
             self.bus = None

@@ -14,10 +14,46 @@ from collections.abc import Sequence
 import can
 
 from drivers.base import DriverBase
-from drivers.can_transport import CanTransport
+from drivers.can_transport import CanTransport, source_time
 from drivers.clock import Clock
 from drivers.conversions import unwrap
 from drivers.dbc import load_database
+from drivers.settings import (
+    CHANNEL,
+    FINITE,
+    RATE,
+    STALE,
+    STEP,
+    Setting,
+    SettingsError,
+    integer,
+    names,
+    number,
+    numbers,
+    one_of,
+    validated,
+)
+
+_COUNTER = {
+    "lines_per_rev": Setting(integer(1), "encoder lines a revolution"),
+    "quadrature": Setting(one_of(1, 2, 4), "counts a line"),
+    "counter_bits": Setting(integer(1, 32), "width of the board's counter (bits)"),
+    "rate_hz": RATE,
+    "stale_periods": STALE,
+}
+SLIDER_SETTINGS = {
+    **_COUNTER,
+    "lead_m": Setting(number(gt=0), "lead of the screw (m a revolution)"),
+    "offsets_m": Setting(numbers(number(), max_len=6), "zero of each channel (m)"),
+    "channels": Setting(names(max_len=6), "channel names, one a slider (at most 6)"),
+    "max_step_m": STEP,
+}
+ROTARY_SETTINGS = {
+    **_COUNTER,
+    "offset_rad": FINITE,
+    "channel": CHANNEL,
+    "max_step_rad": STEP,
+}
 
 
 class CounterBoard(DriverBase):
@@ -82,9 +118,11 @@ class CounterBoard(DriverBase):
             t_host,
             seq=int(sig["SEQ"]),
             fault=fault,
+            t_source=source_time(msg, self.clock),
         )
 
 
+@validated(SLIDER_SETTINGS)
 def slider_encoders(
     name: str,
     transport: CanTransport,
@@ -103,6 +141,11 @@ def slider_encoders(
     """The six slider channels: 625 lines x 4 = 2500 counts a revolution of a 10 mm lead screw,
     4 um a count."""
     chans = list(channels or [f"slider{i}" for i in range(1, 7)])
+    if offsets_m is not None and len(offsets_m) != len(chans):
+        raise SettingsError(
+            "offsets_m",
+            f"got {len(offsets_m)} entries for {len(chans)} channels, expected one each",
+        )
     return CounterBoard(
         name,
         transport,
@@ -118,6 +161,7 @@ def slider_encoders(
     )
 
 
+@validated(ROTARY_SETTINGS)
 def rotary_encoder(
     name: str,
     transport: CanTransport,

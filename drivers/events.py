@@ -1,8 +1,15 @@
 """Readings and health events: what every driver hands out.
 
-A `Reading` is one converted value with its raw value and both timestamps; `valid` is False for
-anything stale, faulty or unparsable, and such a value is never marked valid. Health events are
-small typed records; each names the driver and the channel.
+A `Reading` is one converted value with its raw value and its timestamps; `valid` is False for
+anything stale, faulty, out of range or unparsable, and such a value is never marked valid. Health
+events are small typed records; each names the driver and the channel.
+
+Times: `t_clock` is when this process received the sample (clock time), `t_host` the host's wall
+time then. `t_source` is when the sample was taken at its source, in clock time: from the frame's
+own timestamp where the transport carries one (a CAN interface's receive time, a socketcand
+daemon's, a simulator's tick), else equal to `t_clock` (a serial line carries no timestamps).
+Source time does not include the delivery lag of this host, so it is what rates and detection
+latencies are measured in.
 """
 
 from __future__ import annotations
@@ -25,16 +32,19 @@ class Reading:
     t_host: float
     valid: bool
     status: Status = "ok"
+    t_source: float | None = None
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
 class HealthEvent:
-    """Base of health events: which driver and channel, when (clock and wall time)."""
+    """Base of health events: which driver and channel, when (clock and wall time); `t_source`
+    is the source time of the sample that revealed it (None for events no sample revealed)."""
 
     driver: str
     channel: str
     t_clock: float
     t_host: float
+    t_source: float | None = None
 
     @property
     def kind(self) -> str:
@@ -43,9 +53,13 @@ class HealthEvent:
 
 @dataclasses.dataclass(frozen=True, slots=True)
 class Stale(HealthEvent):
-    """No data for `periods` sample periods."""
+    """No data for `periods` sample periods, counted from `silent_since` (clock time: the last
+    sample's receipt, or the driver's start for a channel that never delivered, or the end of a
+    host stall). `late` is how late the host ran the check that found it (clock s)."""
 
     periods: float = 0.0
+    silent_since: float = 0.0
+    late: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -56,15 +70,25 @@ class SequenceGap(HealthEvent):
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
+class DuplicateFrame(HealthEvent):
+    """A frame repeated the previous frame's sequence number: dropped, not read as new data."""
+
+    seq: int = 0
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
 class ParseError(HealthEvent):
-    """A frame or line that could not be converted."""
+    """A frame or line that could not be converted; `partial` for a serial line cut short (no
+    terminator before the next line, or a line too short to be a reading)."""
 
     text: str = ""
+    partial: bool = False
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
 class DeviceFault(HealthEvent):
-    """The device itself reports a fault (fault bit, over-range, servo fault)."""
+    """The device reports a fault (fault bit, ADC over-range, servo fault) or a value beyond the
+    sensor's range."""
 
     detail: str = ""
 

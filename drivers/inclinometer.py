@@ -3,7 +3,9 @@
 The ADC frame carries two's-complement codes of CH1 (alpha), CH2 (beta) and CH3 (the LVDT panel
 meter's analog output, not used here), a sequence number and fault / over-range bits. Each axis
 has its own calibration: scale S (V/g) and bias (V). The linear decode is available only to show
-how wrong it is. Not modelled: cross-axis sensitivity, temperature drift of the bias.
+how wrong it is. A sample is invalid (DeviceFault) when the board flags a fault or an over-range,
+when its own code sits at either end of the ADC's range (clipped), or when its voltage is beyond
+what the sine law allows. Not modelled: cross-axis sensitivity, temperature drift of the bias.
 """
 
 from __future__ import annotations
@@ -14,15 +16,46 @@ from collections.abc import Mapping
 import can
 
 from drivers.base import DriverBase
-from drivers.can_transport import CanTransport
+from drivers.can_transport import CanTransport, source_time
 from drivers.clock import Clock
 from drivers.conversions import inclination_from_code, inclination_linear
 from drivers.dbc import load_database
+from drivers.settings import (
+    ADC_BITS,
+    RANGE_V,
+    RATE,
+    SIGNAL,
+    STALE,
+    STEP,
+    STUCK,
+    Setting,
+    SettingsError,
+    channels_match,
+    number,
+    one_of,
+    per_channel,
+    table_of,
+    validated,
+)
+
+SETTINGS = {
+    "adc_bits": ADC_BITS,
+    "range_v": RANGE_V,
+    "scale_v_per_g": Setting(per_channel(number(gt=0)), "sensor scale S (V/g), or one per axis"),
+    "bias_v": Setting(per_channel(number()), "sensor bias (V), or one per axis"),
+    "law": Setting(one_of("sine", "linear"), "decode: the sine law, or the naive linear one"),
+    "rate_hz": RATE,
+    "stale_periods": STALE,
+    "stuck_samples": STUCK,
+    "max_step_rad": STEP,
+    "signals": Setting(table_of(SIGNAL.check), "channel name -> ADC signal (CH1..CH3)"),
+}
 
 
 class Inclinometer(DriverBase):
     """Channels alpha and beta of a servo inclinometer read through a 16-bit ADC."""
 
+    @validated(SETTINGS)
     def __init__(
         self,
         name: str,
@@ -40,9 +73,11 @@ class Inclinometer(DriverBase):
         max_step_rad: float = math.radians(0.5),
         signals: Mapping[str, str] | None = None,
     ) -> None:
-        if law not in ("sine", "linear"):
-            raise ValueError(f"{name}: law must be 'sine' or 'linear', got {law!r}")
         self.signals = dict(signals or {"alpha": "CH1", "beta": "CH2"})
+        if len(set(self.signals.values())) != len(self.signals):
+            raise SettingsError("signals", "two channels read the same signal, expected distinct")
+        channels_match("scale_v_per_g", scale_v_per_g, tuple(self.signals))
+        channels_match("bias_v", bias_v, tuple(self.signals))
         super().__init__(
             name,
             tuple(self.signals),
@@ -87,6 +122,8 @@ class Inclinometer(DriverBase):
         fault = (
             "ADC board fault" if sig["FAULT"] else "ADC over-range" if sig["OVERRANGE"] else None
         )
+        half = 1 << (self.adc_bits - 1)
+        t_source = source_time(msg, self.clock)
         for ch, signal in self.signals.items():
             code = int(sig[signal])
             try:
@@ -95,4 +132,15 @@ class Inclinometer(DriverBase):
                 angle, fault_ch = math.nan, str(exc)
             else:
                 fault_ch = fault
-            self._sample(ch, angle, code, t_clock, t_host, seq=int(sig["SEQ"]), fault=fault_ch)
+            if fault_ch is None and not -half < code < half - 1:
+                fault_ch = "ADC over-range: the code sits at the end of the ADC's range"
+            self._sample(
+                ch,
+                angle,
+                code,
+                t_clock,
+                t_host,
+                seq=int(sig["SEQ"]),
+                fault=fault_ch,
+                t_source=t_source,
+            )

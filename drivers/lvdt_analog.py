@@ -1,8 +1,10 @@
 """The LVDT panel meter's analog output, sampled by the ADC board (CH3 of the ADC frame): a
 second, faster path to the LVDT length than the meter's serial line.
 
-value = (volts - offset_v) / volts_per_m. Not modelled: the meter's output filter, its
-non-linearity at the ends of the range.
+value = (volts - offset_v) / volts_per_m. A sample is invalid (DeviceFault) when the board
+flags a fault, when the code sits at either end of the ADC's range (clipped), or when the length
+lies beyond the LVDT's range (+/- range_m, 12.7 mm by default). Not modelled: the meter's output
+filter, its non-linearity at the ends of the range.
 """
 
 from __future__ import annotations
@@ -10,17 +12,52 @@ from __future__ import annotations
 import can
 
 from drivers.base import DriverBase
-from drivers.can_transport import CanTransport
+from drivers.can_transport import CanTransport, source_time
 from drivers.clock import Clock
 from drivers.conversions import code_to_volts
 from drivers.dbc import load_database
+from drivers.settings import (
+    ADC_BITS,
+    CHANNEL,
+    FINITE,
+    LVDT_RANGE,
+    RANGE_V,
+    RATE,
+    SIGNAL,
+    STALE,
+    STEP,
+    Setting,
+    nonzero,
+    validated,
+)
 
-DEFAULT_VOLTS_PER_M = 5.0 / 0.0127  # +/-5 V over the +/-12.7 mm of the LVDT
+LVDT_RANGE_M = 0.0127  # the HCA 500 LVDT: +/-0.5 in
+DEFAULT_VOLTS_PER_M = 5.0 / LVDT_RANGE_M  # +/-5 V over the +/-12.7 mm of the LVDT
+
+
+def beyond_range(value: float, range_m: float) -> str:
+    """What a DeviceFault says of an LVDT length beyond the sensor's range."""
+    return f"LVDT length {value * 1e3:+.3f} mm beyond its range of +/-{range_m * 1e3:g} mm"
+
+
+SETTINGS = {
+    "adc_bits": ADC_BITS,
+    "range_v": RANGE_V,
+    "volts_per_m": Setting(nonzero(), "the meter's analog output (V/m)"),
+    "offset_v": FINITE,
+    "rate_hz": RATE,
+    "stale_periods": STALE,
+    "max_step_m": STEP,
+    "signal": SIGNAL,
+    "channel": CHANNEL,
+    "range_m": LVDT_RANGE,
+}
 
 
 class LvdtAnalog(DriverBase):
     """One channel, the LVDT displacement Lm in metres, from an ADC code."""
 
+    @validated(SETTINGS)
     def __init__(
         self,
         name: str,
@@ -36,6 +73,7 @@ class LvdtAnalog(DriverBase):
         max_step_m: float = 1e-3,
         signal: str = "CH3",
         channel: str = "lvdt_analog",
+        range_m: float = LVDT_RANGE_M,
     ) -> None:
         super().__init__(
             name,
@@ -47,7 +85,7 @@ class LvdtAnalog(DriverBase):
         )
         self.adc_bits, self.range_v = adc_bits, range_v
         self.volts_per_m, self.offset_v = volts_per_m, offset_v
-        self.signal, self.channel = signal, channel
+        self.signal, self.channel, self.range_m = signal, channel, range_m
         self._spec = load_database().get_message_by_name("ADC_FRAME")
         self.transport = transport
         transport.subscribe([self._spec.frame_id], self)
@@ -65,4 +103,15 @@ class LvdtAnalog(DriverBase):
             fault = "LVDT analog output at the end of the ADC range"
         volts = code_to_volts(code, self.adc_bits, self.range_v)
         value = (volts - self.offset_v) / self.volts_per_m
-        self._sample(self.channel, value, code, t_clock, t_host, seq=int(sig["SEQ"]), fault=fault)
+        if fault is None and abs(value) > self.range_m:
+            fault = beyond_range(value, self.range_m)
+        self._sample(
+            self.channel,
+            value,
+            code,
+            t_clock,
+            t_host,
+            seq=int(sig["SEQ"]),
+            fault=fault,
+            t_source=source_time(msg, self.clock),
+        )

@@ -5,6 +5,11 @@ away (EOF on a pty, EIO, a USB adapter pulled out) the transport reports it to i
 closes, and tries to open the port again every `reconnect_period` clock seconds; the path is
 looked up afresh each time, so a simulator that publishes its pty through a symlink can come back
 on another pty. pyserial discards bytes that arrived before the port was opened.
+
+The first open is bounded like every transport's (`drivers.connect`): a deadline in clock time,
+counted attempts with growing pauses (a USB adapter that is still being enumerated), one warning
+per retry, then `ConnectError` naming the transport and the port. A path that exists but is not
+a character device (a regular file, a FIFO, a directory) is refused at once, before any open.
 """
 
 from __future__ import annotations
@@ -13,12 +18,14 @@ import asyncio
 import contextlib
 import logging
 import os
+import stat
 import time
 from typing import Protocol
 
 import serial
 
 from drivers.clock import Clock
+from drivers.connect import PermanentError, RetryPolicy, open_with_retries
 from drivers.tap import RawRecord, Taps
 
 log = logging.getLogger(__name__)
@@ -42,12 +49,14 @@ class SerialTransport:
         clock: Clock,
         baudrate: int = 9600,
         reconnect_period: float = 0.5,
+        policy: RetryPolicy | None = None,
     ) -> None:
         self.name = name
         self.port = port
         self.clock = clock
         self.baudrate = baudrate
         self.reconnect_period = reconnect_period
+        self.policy = policy or RetryPolicy()
         self.taps = Taps(name)
         self.handler: ByteHandler | None = None
         self._ser: serial.Serial | None = None
@@ -60,8 +69,15 @@ class SerialTransport:
         self.handler = handler
 
     def _open_port(self) -> None:
+        path = os.path.realpath(self.port) if os.path.islink(self.port) else self.port
+        try:
+            mode = os.stat(path).st_mode
+        except FileNotFoundError:
+            raise FileNotFoundError(f"{self.port} does not exist") from None
+        if not stat.S_ISCHR(mode):
+            raise PermanentError(f"{self.port} is not a serial device (not a character device)")
         ser = serial.Serial()
-        ser.port = os.path.realpath(self.port) if os.path.islink(self.port) else self.port
+        ser.port = path
         ser.baudrate = self.baudrate
         ser.timeout = 0
         ser.open()
@@ -70,10 +86,23 @@ class SerialTransport:
         asyncio.get_running_loop().add_reader(ser.fileno(), self._readable)
         self.connected = True
 
+    async def _attempt(self, remaining: float) -> None:
+        try:
+            self._open_port()
+        except serial.SerialException as exc:
+            raise OSError(str(exc)) from None
+
     async def open(self) -> None:
-        """Open the port; raises serial.SerialException (with pyserial's message) if it cannot."""
+        """Open the port within the retry policy; raises ConnectError naming the transport and
+        the port when it cannot."""
         self._closing = False
-        self._open_port()
+        await open_with_retries(
+            self._attempt,
+            subject=f"serial transport {self.name!r}",
+            endpoint=f"serial port {self.port}",
+            clock=self.clock,
+            policy=self.policy,
+        )
 
     def _readable(self) -> None:
         assert self._ser is not None
@@ -123,7 +152,7 @@ class SerialTransport:
             await self.clock.sleep(self.reconnect_period)
             try:
                 self._open_port()
-            except (OSError, serial.SerialException):
+            except (OSError, serial.SerialException, PermanentError):
                 continue
             log.info("serial transport %s reconnected", self.name)
             if self.handler is not None:

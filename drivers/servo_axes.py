@@ -14,14 +14,22 @@ from collections.abc import Sequence
 import can
 
 from drivers.base import DriverBase
-from drivers.can_transport import CanTransport
+from drivers.can_transport import CanTransport, source_time
 from drivers.clock import Clock
 from drivers.dbc import load_database
+from drivers.settings import RATE, STALE, Setting, integer, validated
+
+SETTINGS = {
+    "n_axes": Setting(integer(1, 6), "number of axes (the DBC has six)"),
+    "status_hz": RATE,
+    "stale_periods": STALE,
+}
 
 
 class ServoAxes(DriverBase):
     """Six (or `n_axes`) servo axes; channel axisK is the actual slider position in m."""
 
+    @validated(SETTINGS)
     def __init__(
         self,
         name: str,
@@ -92,6 +100,7 @@ class ServoAxes(DriverBase):
             t_host,
             seq=int(sig["SEQ"]),
             fault="servo axis fault" if flags["fault"] else None,
+            t_source=source_time(msg, self.clock),
         )
 
     def in_position(self) -> bool:

@@ -11,9 +11,13 @@ the simulation runs.
 | disconnect | a board or meter | the board falls silent, or the meter's pty goes; then back |
 | silence | bus | no CAN frame at all |
 | servo | servo (and channel) | the axis faults and stops; the fault latches until cleared |
+| duplicate | a board | a frame is sent twice (same sequence number) with `probability` |
+| offset | a board (and channel), meter | `magnitude` (SI units) added to the true value |
 
-Targets: encoder, rotary, adc, servo, meter, bus. A fault is active from `start` for `duration`
-clock seconds.
+Targets: encoder, rotary, adc, servo, meter, bus; `TARGETS_OF` says which targets a kind can act
+on and `CHANNELS` how many channels a target has. A fault is active from `start` for `duration`
+seconds of rig time. An offset drives a sensor beyond its range (an inclinometer past the ADC's
+input range, the LVDT past its stroke).
 """
 
 from __future__ import annotations
@@ -22,8 +26,33 @@ import dataclasses
 import math
 from typing import Literal
 
-FaultKind = Literal["drop", "stuck", "noise", "garble", "partial", "disconnect", "silence", "servo"]
+FaultKind = Literal[
+    "drop",
+    "stuck",
+    "noise",
+    "garble",
+    "partial",
+    "disconnect",
+    "silence",
+    "servo",
+    "duplicate",
+    "offset",
+]
 TARGETS = ("encoder", "rotary", "adc", "servo", "meter", "bus")
+BOARDS = ("encoder", "rotary", "adc", "servo")
+TARGETS_OF: dict[str, tuple[str, ...]] = {
+    "drop": BOARDS,
+    "stuck": ("encoder", "rotary", "adc"),
+    "noise": ("encoder", "rotary", "adc", "meter"),
+    "garble": ("meter",),
+    "partial": ("meter",),
+    "disconnect": (*BOARDS, "meter"),
+    "silence": ("bus",),
+    "servo": ("servo",),
+    "duplicate": BOARDS,
+    "offset": ("encoder", "rotary", "adc", "meter"),
+}
+CHANNELS = {"encoder": 6, "rotary": 1, "adc": 3, "servo": 6, "meter": 1, "bus": 0}
 KINDS: tuple[str, ...] = (
     "drop",
     "stuck",
@@ -33,6 +62,8 @@ KINDS: tuple[str, ...] = (
     "disconnect",
     "silence",
     "servo",
+    "duplicate",
+    "offset",
 )
 
 
@@ -51,8 +82,24 @@ class Fault:
             raise ValueError(f"unknown fault kind {self.kind!r} (one of {', '.join(KINDS)})")
         if self.target not in TARGETS:
             raise ValueError(f"unknown fault target {self.target!r} (one of {', '.join(TARGETS)})")
+        if self.target not in TARGETS_OF[self.kind]:
+            can = ", ".join(TARGETS_OF[self.kind])
+            raise ValueError(f"a {self.kind} fault cannot act on {self.target!r} (only on {can})")
+        if self.channel is not None and not 0 <= self.channel < CHANNELS[self.target]:
+            n = CHANNELS[self.target]
+            raise ValueError(
+                f"channel {self.channel} of {self.target!r}: it has channels 0..{n - 1}"
+                if n
+                else f"{self.target!r} has no channels"
+            )
         if not 0.0 <= self.probability <= 1.0:
             raise ValueError(f"fault probability must lie in [0, 1], got {self.probability}")
+        if not (math.isfinite(self.start) and self.start >= 0):
+            raise ValueError(f"fault start must be a finite time >= 0, got {self.start}")
+        if not self.duration > 0:
+            raise ValueError(f"fault duration must be > 0 (inf: for ever), got {self.duration}")
+        if not math.isfinite(self.magnitude):
+            raise ValueError(f"fault magnitude must be finite, got {self.magnitude}")
 
     def active(self, t: float) -> bool:
         return self.start <= t < self.start + self.duration

@@ -10,8 +10,11 @@ the symlink to it.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import logging
 import os
+import struct
+import termios
 import tty
 from pathlib import Path
 
@@ -45,20 +48,33 @@ class PtyPort:
         os.replace(tmp, self.link)
         log.info("panel meter on %s (published as %s)", self.slave_name, self.link)
 
-    def write(self, data: bytes) -> None:
+    def write(self, data: bytes) -> bool:
         """Write bytes; with no reader the pty's buffer fills and the line is dropped, as a meter
-        display simply moves on."""
+        display simply moves on. True if the line went out whole."""
         if self.master is None:
-            return
+            return False
         self._drain()
         try:
-            os.write(self.master, data)
-            self.lines_sent += 1
+            n = os.write(self.master, data)
         except BlockingIOError:
             self.lines_dropped += 1
+            return False
         except OSError as exc:
             log.warning("panel meter pty write failed: %s", exc)
             self.lines_dropped += 1
+            return False
+        if n != len(data):
+            self.lines_dropped += 1
+            return False
+        self.lines_sent += 1
+        return True
+
+    def pending(self) -> int:
+        """Bytes written that no client has read yet (0 when not connected)."""
+        if self.slave is None:
+            return 0
+        buf = fcntl.ioctl(self.slave, termios.FIONREAD, b"\0\0\0\0")
+        return int(struct.unpack("i", buf)[0])
 
     def _drain(self) -> None:
         """Discard whatever a client wrote to the meter (it takes no commands)."""

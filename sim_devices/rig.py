@@ -15,9 +15,12 @@ carries any rate), electrical noise on the wires, the boards' own clocks driftin
 from __future__ import annotations
 
 import asyncio
+import collections
+import copy
 import dataclasses
 import logging
 import math
+import time
 from collections.abc import Sequence
 from typing import Protocol
 
@@ -99,7 +102,15 @@ class SimConfig:
 
 
 class SimRig:
-    """The simulated rig; `run` streams until cancelled."""
+    """The simulated rig; `run` streams until cancelled.
+
+    `counts` tells what faults did, for tests to compare with what the drivers saw: frames
+    ("dropped", key), ("silent", key) and ("duplicated", key) by sequence key (enc0..enc5, rot,
+    adc, servo0..servo5), and meter lines written, ("meter", "ok" | "garbled" | "partial").
+    """
+
+    CATCH_UP = 20  # ticks simulated at most before other tasks get a turn
+    MAX_LAG = 1.0  # clock seconds behind after which the backlog is given up
 
     def __init__(self, nominal: Geometry, truth: Geometry, config: SimConfig, clock: Clock) -> None:
         self.nominal, self.truth, self.cfg, self.clock = nominal, truth, config, clock
@@ -133,14 +144,18 @@ class SimRig:
         names = ("pose", "encoder", "rotary", "adc", "servo", "meter")
         self._div = {name: r.divisor(getattr(r, f"{name}_hz")) for name in names}
         b = config.boards
-        self._incl_models = [
-            dataclasses.replace(config.sensors, incl_bias=v) for v in b.incl_bias_v
-        ]
+        self._incl_bias = np.array(b.incl_bias_v, dtype=float)
         self.meter: PtyPort | None = None
+        self.meter_closed_at: float | None = None
         self._update_pose()  # the true pose before the first frame
         self._start = clock.now()
+        self._wall_zero = time.time() - (clock.now() - self._start) / clock.speed
+        self._stamp = self._wall_zero
         self.frames_sent = 0
         self.commands_received = 0
+        self.counts: collections.Counter[tuple[str, str]] = collections.Counter()
+        self.skipped = 0.0
+        self._warned_at = -math.inf
 
     # -- commands ------------------------------------------------------------------------------
     def on_frame(self, msg: can.Message, t_clock: float, t_host: float) -> None:
@@ -192,160 +207,210 @@ class SimRig:
     def _raw(self, board: str, ch: int, value: int) -> int:
         """Apply a stuck fault: the channel repeats its last raw value."""
         key = (board, ch)
-        if self.faults.find("stuck", board, self.t, ch) and key in self._stuck:
+        if key in self._stuck and self.faults.find("stuck", board, self.t, ch):
             return self._stuck[key]
         self._stuck[key] = value
         return value
 
-    def _dropped(self, board: str) -> bool:
+    def _dropped(self, board: str, key: str) -> bool:
+        """Whether this frame of `board` (sequence key `key`) is lost; counted in `counts`."""
         t = self.t
         if self.faults.find("silence", "bus", t) or self.faults.find("disconnect", board, t):
+            self.counts[("silent", key)] += 1
             return True
         f = self.faults.find("drop", board, t)
-        return f is not None and self.rng.random() < f.probability
+        if f is not None and self.rng.random() < f.probability:
+            self.counts[("dropped", key)] += 1
+            return True
+        return False
 
-    def _noise(self, board: str, ch: int) -> float:
+    def _extra(self, board: str, ch: int) -> float:
+        """Noise and offset faults on a channel's true value (SI units)."""
+        x = 0.0
         f = self.faults.find("noise", board, self.t, ch)
-        return float(self.rng.normal(0.0, f.magnitude)) if f else 0.0
+        if f is not None:
+            x += float(self.rng.normal(0.0, f.magnitude))
+        f = self.faults.find("offset", board, self.t, ch)
+        if f is not None:
+            x += f.magnitude
+        return x
 
-    def _frame(self, spec, signals: dict, seq_key: str, out: list[can.Message]) -> None:
-        signals["SEQ"] = self._next_seq(seq_key)
-        out.append(
-            can.Message(
-                arbitration_id=spec.frame_id,
-                data=spec.encode(signals, scaling=False, strict=False),
-                is_extended_id=False,
-                timestamp=self.t,
-            )
+    def _frame(self, spec, signals: dict, key: str, board: str, out: list[can.Message]) -> None:
+        """One frame of `board`, unless a fault loses it (its sequence number is used up all the
+        same); a duplicate fault sends it twice."""
+        signals["SEQ"] = self._next_seq(key)
+        if self._dropped(board, key):
+            return
+        msg = can.Message(
+            arbitration_id=spec.frame_id,
+            data=spec.encode(signals, scaling=False, strict=False),
+            is_extended_id=False,
+            timestamp=self._stamp,
         )
+        out.append(msg)
+        f = self.faults.find("duplicate", board, self.t)
+        if f is not None and self.rng.random() < f.probability:
+            self.counts[("duplicated", key)] += 1
+            out.append(copy.copy(msg))
 
-    def _tick(self, dt: float, out: list[can.Message]) -> None:
-        self.t += dt
-        self.ticks += 1
+    def _step_servos(self, dt: float) -> None:
         p = self.cfg.servo
         for i, st in enumerate(self.axes):
-            fault_now = self.faults.find("servo", "servo", self.t, i) is not None
-            if fault_now:
+            if self.faults.find("servo", "servo", self.t, i) is not None:
                 self._latched[i] = True
             if self._latched[i] != st.fault:
                 st = dataclasses.replace(st, fault=self._latched[i])
             self.axes[i] = servo.step(st, dt, p)
-        b, s, k = self.cfg.boards, self.cfg.sensors, self.ticks
+
+    def _encoder_frames(self, out: list[can.Message]) -> None:
+        b, s = self.cfg.boards, self.cfg.sensors
+        x = self.sliders() + self.rng.normal(0.0, s.slider_jitter, len(self.axes))
+        span = 1 << b.encoder_bits
+        for i, spec in enumerate(self._enc):
+            count = round((x[i] + self._extra("encoder", i)) / b.metres_per_count)
+            raw = self._raw("encoder", i, (count + b.encoder_start_counts) % span)
+            self._frame(spec, {"COUNT": raw, "FAULT": 0}, f"enc{i}", "encoder", out)
+
+    def _rotary_frame(self, out: list[can.Message]) -> None:
+        b = self.cfg.boards
+        phi = self.pose[5] + self._extra("rotary", 0)
+        count = round(phi / b.rad_per_count) + b.rotary_start_counts
+        raw = self._raw("rotary", 0, count % (1 << b.rotary_bits))
+        self._frame(self._rot, {"COUNT": raw, "FAULT": 0}, "rot", "rotary", out)
+
+    def _adc_frame(self, out: list[can.Message]) -> None:
+        """CH1, CH2: the inclinometer's axes; CH3: the LVDT meter's analog output. OVERRANGE is
+        set when a channel's code sits at either end of the ADC's range."""
+        b, s = self.cfg.boards, self.cfg.sensors
+        L, alpha, beta = self._readings
+        angles = np.array([alpha + self._extra("adc", 0), beta + self._extra("adc", 1)])
+        codes = inclinometer_code(angles, s, self.rng, bias=self._incl_bias)
+        half = 1 << (s.adc_bits - 1)
+        length = L + self.rng.normal(0.0, s.lvdt_noise) + self._extra("adc", 2)
+        analog = round(length * b.lvdt_analog_v_per_m / s.adc_lsb)
+        raw = [
+            self._raw("adc", 0, int(codes[0])),
+            self._raw("adc", 1, int(codes[1])),
+            self._raw("adc", 2, min(max(analog, -half), half - 1)),
+        ]
+        over = int(any(not -half < c < half - 1 for c in raw))
+        sig = {"CH1": raw[0], "CH2": raw[1], "CH3": raw[2], "FAULT": 0, "OVERRANGE": over}
+        self._frame(self._adc, sig, "adc", "adc", out)
+
+    def _servo_frames(self, out: list[can.Message]) -> None:
+        p = self.cfg.servo
+        for i, (spec, st) in enumerate(zip(self._status, self.axes, strict=True)):
+            sig = {
+                "ACTUAL": round(st.position * 1e7),
+                "IN_POSITION": int(st.in_position(p)),
+                "FAULT": int(st.fault),
+                "ENABLED": int(st.enabled),
+                "MOVING": int(abs(st.ref_vel) > 0),
+                "CMD_SEQ": self._cmd_seq[i],
+            }
+            self._frame(spec, sig, f"servo{i}", "servo", out)
+
+    def _tick(self, dt: float, out: list[can.Message]) -> None:
+        self.t += dt
+        self.ticks += 1
+        self._stamp = self._wall_zero + self.t / self.clock.speed
+        self._step_servos(dt)
+        k = self.ticks
         if k % self._div["pose"] == 0:
             self._update_pose()
         if k % self._div["encoder"] == 0:
-            lam = self.sliders()
-            for i, spec in enumerate(self._enc):
-                seq_drop = self._dropped("encoder")
-                x = lam[i] + self.rng.normal(0.0, s.slider_jitter) + self._noise("encoder", i)
-                count = round(x / b.metres_per_count) + b.encoder_start_counts
-                raw = self._raw("encoder", i, count % (1 << b.encoder_bits))
-                if seq_drop:
-                    self._next_seq(f"enc{i}")
-                    continue
-                self._frame(spec, {"COUNT": raw, "FAULT": 0}, f"enc{i}", out)
+            self._encoder_frames(out)
         if k % self._div["rotary"] == 0:
-            phi = self.pose[5] + self._noise("rotary", 0)
-            count = round(phi / b.rad_per_count) + b.rotary_start_counts
-            raw = self._raw("rotary", 0, count % (1 << b.rotary_bits))
-            if self._dropped("rotary"):
-                self._next_seq("rot")
-            else:
-                self._frame(self._rot, {"COUNT": raw, "FAULT": 0}, "rot", out)
+            self._rotary_frame(out)
         if k % self._div["adc"] == 0:
-            L, alpha, beta = self._readings
-            codes = []
-            for ch, (angle, model) in enumerate(zip((alpha, beta), self._incl_models, strict=True)):
-                code = int(
-                    inclinometer_code(np.array(angle + self._noise("adc", ch)), model, self.rng)
-                )
-                codes.append(self._raw("adc", ch, code))
-            half = 2 ** (s.adc_bits - 1)
-            analog = (
-                L + self.rng.normal(0.0, s.lvdt_noise) + self._noise("adc", 2)
-            ) * b.lvdt_analog_v_per_m
-            lv = self._raw("adc", 2, int(np.clip(np.round(analog / s.adc_lsb), -half, half - 1)))
-            over = int(any(abs(c) >= half - 1 for c in codes))
-            if self._dropped("adc"):
-                self._next_seq("adc")
-            else:
-                self._frame(
-                    self._adc,
-                    {
-                        "CH1": codes[0],
-                        "CH2": codes[1],
-                        "CH3": int(lv),
-                        "FAULT": 0,
-                        "OVERRANGE": over,
-                    },
-                    "adc",
-                    out,
-                )
+            self._adc_frame(out)
         if k % self._div["servo"] == 0:
-            for i, (spec, st) in enumerate(zip(self._status, self.axes, strict=True)):
-                if self._dropped("servo"):
-                    self._next_seq(f"servo{i}")
-                    continue
-                moving = int(abs(st.ref_vel) > 0)
-                sig = {
-                    "ACTUAL": round(st.position * 1e7),
-                    "IN_POSITION": int(st.in_position(p)),
-                    "FAULT": int(st.fault),
-                    "ENABLED": int(st.enabled),
-                    "MOVING": moving,
-                    "CMD_SEQ": self._cmd_seq[i],
-                }
-                self._frame(spec, sig, f"servo{i}", out)
+            self._servo_frames(out)
         if k % self._div["meter"] == 0 and self.meter is not None:
             self._meter_tick()
 
-    def _meter_tick(self) -> None:
-        assert self.meter is not None
+    def _meter_line(self) -> tuple[bytes, str]:
+        """The meter's next line and what a fault made of it ('ok', 'garbled', 'partial')."""
         t = self.t
-        if self.faults.find("disconnect", "meter", t):
-            if self.meter.connected:
-                self.meter.close()
-            return
-        if not self.meter.connected:
-            self.meter.open()
         L = float(
             lvdt_reading(
-                np.array(self._readings[0] + self._noise("meter", 0)), self.cfg.sensors, self.rng
+                np.array(self._readings[0] + self._extra("meter", 0)), self.cfg.sensors, self.rng
             )
         )
         line = format_panel_line(L, digit=self.cfg.sensors.lvdt_digit).encode("ascii")
+        kind = "ok"
         f = self.faults.find("garble", "meter", t)
         if f and self.rng.random() < f.probability:
             line = bytes(self.rng.integers(33, 127, len(line) - 2, dtype=np.uint8)) + b"\r\n"
+            kind = "garbled"
         f = self.faults.find("partial", "meter", t)
         if f and self.rng.random() < f.probability:
             line = line[: int(self.rng.integers(1, len(line) - 2))]
-        self.meter.write(line)
+            kind = "partial"
+        return line, kind
+
+    def _meter_tick(self) -> None:
+        assert self.meter is not None
+        if self.faults.find("disconnect", "meter", self.t):
+            if self.meter.connected:
+                self.meter.close()
+                self.meter_closed_at = self.clock.now()
+            return
+        if not self.meter.connected:
+            self.meter.open()
+        line, kind = self._meter_line()
+        if self.meter.write(line):
+            self.counts[("meter", kind)] += 1
 
     # -- running -------------------------------------------------------------------------------
+    def _skip_backlog(self, behind: float) -> None:
+        """Give up `behind` clock seconds that the host could not simulate in time (their frames
+        are never produced); warn once per 10 s of clock time with the total."""
+        self._start += behind
+        self.skipped += behind
+        now = self.clock.now()
+        if now - self._warned_at >= 10.0:
+            log.warning(
+                "simulated rig fell behind: %.3f s of clock time not simulated so far",
+                self.skipped,
+            )
+            self._warned_at = now
+
     async def run(self, port: FramePort, meter: PtyPort | None = None) -> None:
-        """Stream frames into `port` (and lines into `meter`) until cancelled."""
+        """Stream frames into `port` (and lines into `meter`) until cancelled.
+
+        Each tick's frames carry the host's wall time of that tick (as a CAN interface stamps a
+        frame when it arrives), also when they are produced late. A rig that is late catches up
+        CATCH_UP ticks at a time, letting other tasks run in between; more than MAX_LAG clock
+        seconds behind, it gives the backlog up rather than spiral.
+        """
         self.meter = meter
         if meter is not None and not meter.connected:
             meter.open()
         port.subscribe(list(self._cmd), self)
         dt = 1.0 / self.cfg.rates.tick_hz
+        speed = self.clock.speed
         self._start = self.clock.now() - self.t
         try:
             while True:
-                now = self.clock.now() - self._start
+                clock_now, wall_now = self.clock.now(), time.time()
+                now = clock_now - self._start
+                if now - self.t > self.MAX_LAG:
+                    self._skip_backlog(now - self.t)
+                    now = clock_now - self._start
+                self._wall_zero = wall_now - (clock_now - self._start) / speed
                 out: list[can.Message] = []
                 n = 0
-                while self.t + dt <= now and n < 200:
+                while self.t + dt <= now and n < self.CATCH_UP:
                     self._tick(dt, out)
                     n += 1
-                if n == 200:  # the host cannot keep up: drop the backlog rather than spiral
-                    log.warning("simulated rig fell behind by %.3f s of clock time", now - self.t)
-                    self._start += now - self.t
                 if out:
                     port.send_many(out)
                     self.frames_sent += len(out)
-                await self.clock.sleep(dt)
+                if self.t + dt <= now:
+                    await asyncio.sleep(0)  # still late: let the frames be read, then go on
+                else:
+                    await self.clock.sleep(self.t + dt - now)
         finally:
             if meter is not None:
                 meter.close()

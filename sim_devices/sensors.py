@@ -60,11 +60,17 @@ def lvdt_reading(length: np.ndarray, s: SensorModel, rng: np.random.Generator) -
     return quantize(length + rng.normal(0.0, s.lvdt_noise, np.shape(length)), s.lvdt_digit)
 
 
-def inclinometer_code(angle: np.ndarray, s: SensorModel, rng: np.random.Generator) -> np.ndarray:
-    """ADC code of an inclination: S sin(angle) + bias + noise, clipped and quantized."""
+def inclinometer_code(
+    angle: np.ndarray,
+    s: SensorModel,
+    rng: np.random.Generator,
+    bias: np.ndarray | float | None = None,
+) -> np.ndarray:
+    """ADC code of an inclination: S sin(angle) + bias + noise, clipped and quantized; `bias`
+    (V, one per angle) overrides the model's."""
     volts = (
         s.incl_scale * np.sin(angle)
-        + s.incl_bias
+        + (s.incl_bias if bias is None else bias)
         + rng.normal(0.0, s.incl_noise_v, np.shape(angle))
     )
     half = 2 ** (s.adc_bits - 1)

@@ -66,10 +66,23 @@ def retarget(
     )
 
 
+REST = 1e-12  # m and m/s: an axis on its target with a transient this small is left as it is
+
+
 def step(state: ServoState, dt: float, p: ServoParams) -> ServoState:
-    """Advance one axis by dt. A faulted or disabled axis holds still."""
+    """Advance one axis by dt. A faulted or disabled axis holds still; so does an axis at rest
+    on its target (the transient below REST: the same state comes back, at no cost)."""
     if state.fault or not state.enabled:
+        if state.ref_vel == 0.0 and state.err_vel == 0.0:
+            return state
         return dataclasses.replace(state, ref_vel=0.0, err_vel=0.0)
+    if (
+        state.ref == state.target
+        and state.ref_vel == 0.0
+        and abs(state.err) < REST
+        and abs(state.err_vel) < REST
+    ):
+        return state
     dist = state.target - state.ref
     v = state.ref_vel
     # accelerate towards the target, brake so as to stop on it, never exceed v_max

@@ -147,11 +147,13 @@ class SocketcandHub:
                 self._handlers.setdefault(int(i), []).append(handler)
 
     def send_many(self, msgs: Sequence[can.Message], exclude: _Client | None = None) -> None:
-        """Frames onto the bus: to every raw-mode client (one write per client)."""
+        """Frames onto the bus: to every raw-mode client (one write per client). Each frame
+        carries its own timestamp (the rig's tick, as a socketcand daemon sends the kernel's
+        receive time), or the time of sending when it has none."""
         if not msgs or not self.clients:
             return
         t = time.time()
-        data = b"".join(encode_frame(m, t) for m in msgs)
+        data = b"".join(encode_frame(m, m.timestamp or t) for m in msgs)
         for c in list(self.clients):
             if c is not exclude:
                 c.push(data)

@@ -151,5 +151,5 @@ def test_probe_against_a_running_serve(tmp_path: Path) -> None:
         }
     finally:
         child.send_signal(signal.SIGTERM)
-        assert child.wait(10) == 0
+        assert child.wait(10) == 130  # interrupted (SIGINT and SIGTERM alike)
         assert not (tmp_path / "endpoints.json").exists()  # withdrawn on a clean exit
