@@ -43,7 +43,9 @@ class Geometry:
     """Geometric parameters of the manipulator and the measurement device (SI units, radians).
 
     Arrays are per chain, in chain order: B (6, 3) in P, A0 (6, 3) and a (6, 3, unit) in O, l (6,),
-    stroke (6, 2) slider limits in m (NaN where the file gives none).
+    stroke (6, 2) slider limits in m (NaN where the file gives none). `source` names where the
+    geometry came from (the file, for one read by `load`), for error messages about it; it is
+    not a parameter and takes no part in comparisons or in the TOML.
     """
 
     B: np.ndarray
@@ -55,9 +57,10 @@ class Geometry:
     stroke: np.ndarray | None = None
     name: str = "HexaSlide"
     lvdt_range: float = DEFAULT_LVDT_RANGE
+    source: str = dataclasses.field(default="<geometry>", compare=False, repr=False)
 
     def __post_init__(self) -> None:
-        src = "<geometry>"
+        src = self.source
         B = np.asarray(self.B, dtype=float)
         A0 = np.asarray(self.A0, dtype=float)
         a = np.asarray(self.a, dtype=float)
@@ -122,7 +125,14 @@ class Geometry:
 
     @classmethod
     def from_dict(cls, doc: Mapping[str, Any], source: str = "<dict>") -> Geometry:
-        """Build from the parsed TOML document, validating every key."""
+        """Build from the parsed TOML document, validating every key.
+
+        Besides each value, the mechanism as a whole is checked: no two chains may coincide
+        (same S joint, same rail line, same link length: they impose one constraint twice) and
+        the six S joints may not lie on one line (the platform could turn about it). Either
+        makes the mechanism singular at every posture. Whether any posture is reachable depends
+        on the workspace too, and is checked where postures are sought (`calib.workspace`).
+        """
         _check_keys(doc, _TOP_KEYS, "", source)
         mech = doc["mechanism"]
         if not isinstance(mech, Mapping):
@@ -176,6 +186,8 @@ class Geometry:
         lvdt_range = _number(dev.get("lvdt_range", DEFAULT_LVDT_RANGE), "device.lvdt_range", source)
         if lvdt_range <= 0:
             raise GeometryError(source, "device.lvdt_range", "must be positive")
+        a_unit = np.array(a) / np.linalg.norm(a, axis=1)[:, None]
+        _check_mechanism(np.array(B), np.array(A0), a_unit, np.array(l), source)
         return cls(
             B=np.array(B),
             A0=np.array(A0),
@@ -186,6 +198,7 @@ class Geometry:
             stroke=np.array(stroke),
             name=name,
             lvdt_range=lvdt_range,
+            source=source,
         )
 
     # -- output ---------------------------------------------------------------------------------
@@ -239,6 +252,52 @@ class Geometry:
             and np.allclose(self.l, other.l, atol=atol)
             and abs(self.L0 - other.L0) <= atol
             and abs(self.gamma - other.gamma) <= atol
+        )
+
+
+COINCIDENCE_TOL = 1e-9  # m (and the sine of an angle): chains this close are the same chain
+
+
+def _coincide(B: np.ndarray, A0: np.ndarray, a: np.ndarray, l: np.ndarray, i: int, j: int) -> bool:
+    """Chains i and j impose the same constraint: the same S joint, rails on the same line
+    pointing the same way (A0 may differ along it: a slider offset), the same link length."""
+    if np.linalg.norm(B[i] - B[j]) > COINCIDENCE_TOL or abs(l[i] - l[j]) > COINCIDENCE_TOL:
+        return False
+    if np.linalg.norm(np.cross(a[i], a[j])) > COINCIDENCE_TOL or a[i] @ a[j] < 0:
+        return False
+    return bool(np.linalg.norm(np.cross(A0[j] - A0[i], a[i])) <= COINCIDENCE_TOL)
+
+
+def _check_mechanism(
+    B: np.ndarray, A0: np.ndarray, a: np.ndarray, l: np.ndarray, source: str
+) -> None:
+    """Refuse the mechanisms that are singular at every posture (see `Geometry.from_dict`)."""
+    groups: list[list[int]] = []
+    for i in range(N_CHAINS):
+        for group in groups:
+            if _coincide(B, A0, a, l, group[0], i):
+                group.append(i)
+                break
+        else:
+            groups.append([i])
+    for group in groups:
+        if len(group) > 1:
+            names = ", ".join(str(k + 1) for k in group)
+            raise GeometryError(
+                source,
+                "mechanism.chain",
+                f"chains {names} coincide (the same S joint B, rail line A0 + t a and link "
+                "length l): they impose one constraint, so the mechanism is singular at every "
+                "posture",
+            )
+    spread = np.linalg.svd(B - B.mean(axis=0), compute_uv=False)
+    if spread[1] <= COINCIDENCE_TOL:
+        where = "coincide" if spread[0] <= COINCIDENCE_TOL else "lie on one line"
+        raise GeometryError(
+            source,
+            "mechanism.chain",
+            f"the S joints B of the six chains {where}: the platform could turn about it with "
+            "no slider moving, so the mechanism is singular at every posture",
         )
 
 

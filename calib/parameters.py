@@ -137,6 +137,7 @@ class ParameterSpace:
             stroke=ref.stroke,
             name=ref.name,
             lvdt_range=ref.lvdt_range,
+            source=ref.source,
         )
 
     def default_bounds(self, p0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -49,7 +49,50 @@ def _drop_last_chain(text: str) -> str:
     return text[:start] + text[end:]
 
 
+def _copy_chain(text: str, source: int, targets: tuple[int, ...]) -> str:
+    """Chains `targets` (numbered from 1) given chain `source`'s B, A0, a and l lines."""
+    head, *blocks = text.split("[[mechanism.chain]]")
+    keys = ("B = ", "A0 = ", "a = ", "l = ")
+    lines = {k: ln for ln in blocks[source - 1].splitlines() for k in keys if ln.startswith(k)}
+    for t in targets:
+        blocks[t - 1] = "\n".join(
+            next((lines[k] for k in keys if ln.startswith(k)), ln)
+            for ln in blocks[t - 1].split("\n")
+        )
+    return "[[mechanism.chain]]".join([head, *blocks])
+
+
+def _joints_on_a_line(text: str) -> str:
+    head, *blocks = text.split("[[mechanism.chain]]")
+    for i, b in enumerate(blocks):
+        lines = b.split("\n")
+        lines = [
+            f"B = [{0.05 * i - 0.1}, {0.02 * i}, 0.0]" if ln.startswith("B = ") else ln
+            for ln in lines
+        ]
+        blocks[i] = "\n".join(lines)
+    return "[[mechanism.chain]]".join([head, *blocks])
+
+
 BAD = [
+    (
+        "six identical chains",
+        lambda t: _copy_chain(t, 1, (2, 3, 4, 5, 6)),
+        "mechanism.chain",
+        "chains 1, 2, 3, 4, 5, 6 coincide",
+    ),
+    (
+        "two identical chains",
+        lambda t: _copy_chain(t, 2, (5,)),
+        "mechanism.chain",
+        "chains 2, 5 coincide",
+    ),
+    (
+        "S joints on a line",
+        _joints_on_a_line,
+        "mechanism.chain",
+        "lie on one line",
+    ),
     ("five chains", _drop_last_chain, "mechanism.chain", "expected 6 chains, found 5"),
     (
         "zero rail",
@@ -114,6 +157,22 @@ def test_bad_geometry_names_file_and_key(tmp_path, label, edit, key, words) -> N
     assert msg.startswith(f"{p}: {key}: ")
     assert words in msg
     assert "\n" not in msg
+
+
+def test_chains_that_share_a_joint_but_not_a_rail_are_a_mechanism() -> None:
+    # two chains on one S joint (as in 3-6 platforms), each with its own rail, are legitimate
+    b1 = "B = [0.12256711089903649, -0.10284601754984628, 0.0]"
+    b2 = "B = [0.12256711089903649, 0.10284601754984628, 0.0]"
+    g = Geometry.loads(GOOD.replace(b2, b1, 1))
+    np.testing.assert_array_equal(g.B[0], g.B[1])
+
+
+def test_a_loaded_geometry_knows_its_file(tmp_path, rig: Geometry) -> None:
+    assert rig.source == str(EXAMPLE)
+    space = ParameterSpace(rig)
+    assert space.to_geometry(space.to_vector(rig)).source == str(EXAMPLE)
+    assert hexaslide().source == "<geometry>"
+    assert rig.allclose(rig.replace(source="elsewhere"), atol=0.0)
 
 
 def test_not_toml_and_missing_file(tmp_path) -> None:
