@@ -379,15 +379,20 @@ def identify(
     plausible = _within_stroke(nominal, mu.joints)
     if opt.method == "fk":
         fk0 = forward_kinematics(nominal, mu.joints, guess)
-        ok = fk0.converged & plausible
-        poses0 = fk0.poses[ok]
+        assembled = fk0.converged
+        poses0 = fk0.poses[assembled & plausible]
+        jumped = fk0.branch_jump
     else:
         tilt0 = np.column_stack([measured_pose4(nominal, mu)[:, :3], guess[:, 3:5], mu.phi])
-        ok = np.all(np.isfinite(inverse_kinematics(nominal, tilt0)), axis=1) & plausible
-        poses0 = tilt0[ok]
+        assembled = np.all(np.isfinite(inverse_kinematics(nominal, tilt0)), axis=1)
+        poses0 = tilt0[assembled & plausible]
+        jumped = np.zeros(len(mu), dtype=bool)
+    ok = assembled & plausible
     n_unassemblable = int(np.sum(~ok))
+    if 4 * int(np.sum(ok)) <= nf:
+        left_out = _left_out(opt.method, n_input, ~finite, ~plausible, ~assembled & ~jumped, jumped)
+        _check_count(int(np.sum(ok)), 4, nf, left_out)
     rows, mu = rows[ok], mu.subset(ok)
-    _check_count(len(mu), 4, nf)
 
     problem, sol = _solve(opt, space, mu, p0, free, poses0, opt.noise, lower, upper)
     history = list(problem.history)
@@ -512,9 +517,49 @@ def _within_stroke(g: Geometry, joints: np.ndarray) -> np.ndarray:
     return np.all((joints >= lo) & (joints <= hi), axis=1)
 
 
-def _check_count(n: int, per_posture: int, nf: int) -> None:
+def _left_out(
+    method: str,
+    n_input: int,
+    nonfinite: np.ndarray,
+    outside: np.ndarray,
+    unassembled: np.ndarray,
+    jumped: np.ndarray,
+) -> str:
+    """Why postures were left out, in the user's terms (each posture counted once, first reason
+    first; the last three masks are over the finite rows)."""
+    counts = [
+        (int(np.sum(nonfinite)), "with a reading that is not a finite number"),
+        (int(np.sum(outside)), "with a slider reading more than 1 cm outside its stroke"),
+    ]
+    rest = ~outside
+    if method == "fk":
+        counts += [
+            (
+                int(np.sum(unassembled & rest)),
+                "whose slider readings the nominal geometry cannot assemble near the commanded "
+                "pose (forward kinematics found no solution)",
+            ),
+            (
+                int(np.sum(jumped & rest)),
+                "that the nominal geometry assembles only in another assembly mode than the "
+                "commanded pose's, or far from it",
+            ),
+        ]
+    else:
+        counts.append(
+            (
+                int(np.sum(unassembled & rest)),
+                "at whose measured position some chain of the nominal geometry cannot close",
+            )
+        )
+    said = "; ".join(f"{k} {why}" for k, why in counts if k)
+    return f"of {n_input} postures: {said}" if said else f"of {n_input} postures"
+
+
+def _check_count(n: int, per_posture: int, nf: int, left_out: str = "") -> None:
     if per_posture * n <= nf:
+        why = f" ({left_out})" if left_out else ""
         raise IdentificationError(
             f"{n} usable postures give {per_posture * n} equations for {nf} free parameters: "
-            f"at least {nf // per_posture + 1} postures are needed"
+            f"at least {nf // per_posture + 1} postures are needed{why}"
         )

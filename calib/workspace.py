@@ -15,7 +15,8 @@ import math
 
 import numpy as np
 
-from calib.geometry import Geometry
+from calib.errors import GeometryError
+from calib.geometry import N_CHAINS, Geometry
 from calib.kinematics import inverse_kinematics
 from calib.rotation import euler_matrix
 
@@ -84,16 +85,30 @@ def sample_postures(
     """n random postures (n, 6) inside the subspace, by rejection sampling.
 
     Directions are uniform over the spherical cap of the upper U joint's tilt limit, radii uniform
-    over the usable LVDT range, orientations uniform within their limits. Raises ValueError when
-    the subspace is (almost) empty.
+    over the usable LVDT range, orientations uniform within their limits. Candidates are drawn in
+    rounds of 4x the postures still missing (at least 64, at most MAX_ROUND, which bounds the
+    memory), up to max_rounds times 4n candidates in all. Raises GeometryError (naming
+    `g.source` and saying which constraint excludes the postures) when the subspace is empty: no
+    posture among the first EMPTY_AFTER candidates, or an LVDT range no larger than the margin;
+    and when it is so thin that the candidates run out before n postures are found.
     """
     ws = ws or Workspace()
     out: list[np.ndarray] = []
-    got = 0
+    got = tried = 0
     tilt = math.radians(ws.tilt_limit_deg)
     half = g.lvdt_range - ws.lvdt_margin
-    for _ in range(max_rounds):
-        k = max(4 * (n - got), 64)
+    if half <= 0:
+        raise GeometryError(
+            g.source,
+            "device.lvdt_range",
+            "no posture of the workspace is reachable: the LVDT range "
+            f"+/-{g.lvdt_range * 1e3:g} mm leaves nothing inside the planning margin of "
+            f"{ws.lvdt_margin * 1e3:g} mm",
+        )
+    drawn: list[np.ndarray] = []  # the candidates while none is inside, to tell why
+    budget = max_rounds * max(4 * n, 64)
+    while tried < budget:
+        k = min(max(4 * (n - got), 64), MAX_ROUND)
         cos_t = rng.uniform(math.cos(tilt), 1.0, k)
         az = rng.uniform(-math.pi, math.pi, k)
         sin_t = np.sqrt(1.0 - cos_t**2)
@@ -104,9 +119,85 @@ def sample_postures(
             * [ws.platform_tilt_deg, ws.platform_tilt_deg, ws.phi_limit_deg]
         )
         cand = np.concatenate([pos, ang], axis=1)
-        cand = cand[inside(g, cand, ws)]
-        out.append(cand)
-        got += len(cand)
+        tried += k
+        if got == 0:
+            drawn.append(cand)
+        kept = cand[inside(g, cand, ws)]
+        out.append(kept)
+        got += len(kept)
         if got >= n:
             return np.concatenate(out)[:n]
-    raise ValueError(f"found only {got} of {n} postures inside the measurement subspace")
+        if got == 0 and tried >= EMPTY_AFTER:
+            break
+    if got == 0:
+        raise GeometryError(
+            g.source,
+            "mechanism",
+            f"no posture of the workspace is reachable: of {tried} postures drawn where the "
+            f"device can be ({_limits(g, ws)}), "
+            f"{unreachable_reason(g, np.concatenate(drawn), ws)}",
+        )
+    raise GeometryError(
+        g.source,
+        "mechanism",
+        f"the workspace is almost empty: {got} of {tried} postures drawn where the device can be "
+        f"({_limits(g, ws)}) are reachable, fewer than the {n} asked for",
+    )
+
+
+EMPTY_AFTER = 20_000
+"""Candidates after which a sampler that found no posture at all calls the subspace empty."""
+MAX_ROUND = 131_072
+"""Most candidates drawn at once (about 100 MB of temporaries in the kinematics)."""
+
+
+def _limits(g: Geometry, ws: Workspace) -> str:
+    return (
+        f"device link within {ws.tilt_limit_deg:g} deg of vertical, "
+        f"{(g.L0 - g.lvdt_range + ws.lvdt_margin) * 1e3:.1f} to "
+        f"{(g.L0 + g.lvdt_range - ws.lvdt_margin) * 1e3:.1f} mm long; platform tilt within "
+        f"{ws.platform_tilt_deg:g} deg, phi within {ws.phi_limit_deg:g} deg"
+    )
+
+
+def _chains(idx: list[int]) -> str:
+    """'chain 3' or 'chains 1, 2, 5' (numbered from 1)."""
+    return ("chain " if len(idx) == 1 else "chains ") + ", ".join(str(c + 1) for c in idx)
+
+
+def unreachable_reason(g: Geometry, poses: np.ndarray, ws: Workspace | None = None) -> str:
+    """Why none of `poses` (N, 6) is inside, in the user's terms: the first constraint, chain by
+    chain, that excludes them all (closure of eq. 2, then the slider strokes), or the device's
+    U-joint and orientation limits. Meant for poses drawn within the device's reach."""
+    ws = ws or Workspace()
+    poses = np.atleast_2d(np.asarray(poses, dtype=float))
+    lam = inverse_kinematics(g, poses)
+    closes = np.isfinite(lam)
+    never = [c for c in range(N_CHAINS) if not closes[:, c].any()]
+    if never:
+        lengths = sorted({f"{g.l[c]:g}" for c in never})
+        return (
+            f"{_chains(never)} close at none of them: a link of {' or '.join(lengths)} m cannot "
+            "span the distance from the S joint to the rail"
+        )
+    every = np.all(closes, axis=1)
+    if not every.any():
+        return "each chain closes at some of them but never all six at once"
+    lam = lam[every]
+    has = np.isfinite(g.stroke)
+    lo = np.where(has[:, 0], g.stroke[:, 0] + ws.stroke_margin, -np.inf)
+    hi = np.where(has[:, 1], g.stroke[:, 1] - ws.stroke_margin, np.inf)
+    within = (lam >= lo) & (lam <= hi)
+    out = [c for c in range(N_CHAINS) if not within[:, c].any()]
+    if out:
+        c = out[0]
+        return (
+            f"every chain closes but the {'slider' if len(out) == 1 else 'sliders'} of "
+            f"{_chains(out)} {'is' if len(out) == 1 else 'are'} never inside the stroke: "
+            f"chain {c + 1}'s would sit at {lam[:, c].min():.4g} to {lam[:, c].max():.4g} m, "
+            f"its stroke less the {ws.stroke_margin * 1e3:g} mm margin is {lo[c]:.4g} to "
+            f"{hi[c]:.4g} m"
+        )
+    if not np.all(within, axis=1).any():
+        return "every slider is inside its stroke at some of them but never all six at once"
+    return "the device's lower U joint or the platform's orientation limits exclude them all"
