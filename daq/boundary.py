@@ -4,7 +4,8 @@
 on stderr, `daq: error: FILE: KEY: what is wrong, what was expected`:
 
 - `InputError` (bad input, a refused output, a usage error): exit 2, its message;
-- `CommandFaultError` (a fault stopped the command, data kept): exit 3, its message;
+- `CommandFaultError` (a fault stopped the command, data kept) or a `TransportError` (a device
+  that cannot be reached or went away): exit 3, its message;
 - SIGINT (`KeyboardInterrupt`) or SIGTERM (`Terminated`): exit 130, `interrupted`;
 - `BrokenPipeError` (stdout closed early by `head` or `less`): exit 0, no line;
 - `MemoryError`: exit 2, not enough memory for the request;
@@ -27,6 +28,7 @@ from collections.abc import Callable
 from types import FrameType
 
 from calib.errors import InputError
+from drivers.connect import TransportError
 
 EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_FAULT, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
@@ -84,7 +86,7 @@ def run_command(call: Callable[[], int], *, verbose: int = 0) -> int:
         _trace(verbose)
         emit(str(exc))
         return EXIT_BAD_INPUT
-    except CommandFaultError as exc:
+    except (CommandFaultError, TransportError) as exc:
         _trace(verbose)
         emit(str(exc))
         return EXIT_FAULT

@@ -165,7 +165,7 @@ class RigSpec(Strict):
 
     @model_validator(mode="after")
     def _references(self) -> RigSpec:
-        from drivers.registry import available, transport_kind
+        from drivers.registry import SettingsError, available, check_settings, transport_kind
 
         known = available()
         for name, dev in self.devices.items():
@@ -181,6 +181,10 @@ class RigSpec(Strict):
                 raise ValueError(
                     f"devices.{name}.transport: driver {dev.driver} needs a {want} transport"
                 )
+            try:
+                check_settings(dev.driver, dev.settings)
+            except SettingsError as exc:
+                raise ValueError(f"devices.{name}.settings.{exc}") from None
         return self
 
 
