@@ -326,7 +326,14 @@ def _check_keys(table: Mapping[str, Any], spec: dict[str, bool], prefix: str, so
 
 
 def _number(v: Any, key: str, source: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise GeometryError(source, key, f"must be a finite number, got {v!r}")
+    if isinstance(v, int) and abs(v) > 2**1023:  # beyond any float: float(v) would overflow
+        digits = int(v.bit_length() * math.log10(2)) + 1
+        raise GeometryError(
+            source, key, f"must be a finite number, got an integer of about {digits} digits"
+        )
+    if not math.isfinite(v):
         raise GeometryError(source, key, f"must be a finite number, got {v!r}")
     return float(v)
 

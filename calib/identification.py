@@ -28,7 +28,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import least_squares
 
-from calib.errors import IdentificationError
+from calib.errors import GeometryError, IdentificationError
 from calib.geometry import Geometry
 from calib.kinematics import chain_terms, forward_kinematics, inverse_kinematics, pose_jacobian
 from calib.measurements import Measurements, SensorNoise
@@ -53,6 +53,7 @@ from calib.statistics import (
     covariance_from_svd,
     standard_deviations,
 )
+from calib.workspace import unreachable_reason
 
 log = logging.getLogger(__name__)
 
@@ -354,7 +355,10 @@ def identify(
 
     Rows with any non-finite reading are left out and counted (`n_nonfinite`), and so are rows
     that cannot be assembled for the nominal geometry or whose slider readings lie more than
-    1 cm outside the stroke (`n_unassemblable`). Raises
+    1 cm outside the stroke (`n_unassemblable`). Raises GeometryError (naming the nominal's
+    source) when the nominal geometry reaches none of the postures at the poses the device
+    measured (some chain does not close, or a slider would lie more than 1 cm outside its
+    stroke, at every one of them: a nominal too far from the robot to start from), and
     IdentificationError when fewer equations remain than free parameters.
     """
     opt = options or IdentifyOptions()
@@ -375,6 +379,7 @@ def identify(
     if opt.upper is not None:
         upper = np.asarray(opt.upper, dtype=float)
     guess = _start_poses(nominal, mu)
+    _check_reachable(nominal, mu, guess)
 
     plausible = _within_stroke(nominal, mu.joints)
     if opt.method == "fk":
@@ -508,6 +513,26 @@ def _solve(
 
 
 STROKE_TOLERANCE = 0.01  # m: a reading this far outside a slider's stroke cannot be real
+
+
+def _check_reachable(nominal: Geometry, m: Measurements, guess: np.ndarray) -> None:
+    """Raise GeometryError if the nominal reaches none of the measured poses (the device's
+    position and phi, the guess's tilts): no chain set closes within the strokes (with
+    STROKE_TOLERANCE) at any of them. Uses the device readings only, not the sliders."""
+    if len(m) == 0:
+        return
+    poses = np.column_stack([measured_pose4(nominal, m)[:, :3], guess[:, 3:5], m.phi])
+    lam = inverse_kinematics(nominal, poses)
+    with np.errstate(invalid="ignore"):
+        reached = np.all(np.isfinite(lam), axis=1) & _within_stroke(nominal, lam)
+    if not reached.any():
+        why = unreachable_reason(nominal, poses, stroke_margin=-STROKE_TOLERANCE)
+        raise GeometryError(
+            nominal.source,
+            "mechanism",
+            f"no posture of the run is reachable with this geometry: at the {len(m)} poses the "
+            f"device measured, {why}",
+        )
 
 
 def _within_stroke(g: Geometry, joints: np.ndarray) -> np.ndarray:

@@ -165,11 +165,19 @@ def _chains(idx: list[int]) -> str:
     return ("chain " if len(idx) == 1 else "chains ") + ", ".join(str(c + 1) for c in idx)
 
 
-def unreachable_reason(g: Geometry, poses: np.ndarray, ws: Workspace | None = None) -> str:
+def unreachable_reason(
+    g: Geometry,
+    poses: np.ndarray,
+    ws: Workspace | None = None,
+    *,
+    stroke_margin: float | None = None,
+) -> str:
     """Why none of `poses` (N, 6) is inside, in the user's terms: the first constraint, chain by
-    chain, that excludes them all (closure of eq. 2, then the slider strokes), or the device's
-    U-joint and orientation limits. Meant for poses drawn within the device's reach."""
+    chain, that excludes them all (closure of eq. 2, then the slider strokes, kept
+    `stroke_margin` inside their ends, default the workspace's; negative widens them), or the
+    device's U-joint and orientation limits. Meant for poses within the device's reach."""
     ws = ws or Workspace()
+    margin = ws.stroke_margin if stroke_margin is None else stroke_margin
     poses = np.atleast_2d(np.asarray(poses, dtype=float))
     lam = inverse_kinematics(g, poses)
     closes = np.isfinite(lam)
@@ -185,18 +193,23 @@ def unreachable_reason(g: Geometry, poses: np.ndarray, ws: Workspace | None = No
         return "each chain closes at some of them but never all six at once"
     lam = lam[every]
     has = np.isfinite(g.stroke)
-    lo = np.where(has[:, 0], g.stroke[:, 0] + ws.stroke_margin, -np.inf)
-    hi = np.where(has[:, 1], g.stroke[:, 1] - ws.stroke_margin, np.inf)
+    lo = np.where(has[:, 0], g.stroke[:, 0] + margin, -np.inf)
+    hi = np.where(has[:, 1], g.stroke[:, 1] - margin, np.inf)
     within = (lam >= lo) & (lam <= hi)
     out = [c for c in range(N_CHAINS) if not within[:, c].any()]
+    if margin > 0:
+        usable = f"its stroke less the {margin * 1e3:g} mm margin"
+    elif margin < 0:
+        usable = f"its stroke with {-margin * 1e3:g} mm of tolerance"
+    else:
+        usable = "its stroke"
     if out:
         c = out[0]
         return (
             f"every chain closes but the {'slider' if len(out) == 1 else 'sliders'} of "
             f"{_chains(out)} {'is' if len(out) == 1 else 'are'} never inside the stroke: "
             f"chain {c + 1}'s would sit at {lam[:, c].min():.4g} to {lam[:, c].max():.4g} m, "
-            f"its stroke less the {ws.stroke_margin * 1e3:g} mm margin is {lo[c]:.4g} to "
-            f"{hi[c]:.4g} m"
+            f"{usable} is {lo[c]:.4g} to {hi[c]:.4g} m"
         )
     if not np.all(within, axis=1).any():
         return "every slider is inside its stroke at some of them but never all six at once"

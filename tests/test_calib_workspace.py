@@ -15,6 +15,7 @@ from calib import (
     Geometry,
     GeometryError,
     IdentificationError,
+    IdentifyOptions,
     InputError,
     Measurements,
     hexaslide,
@@ -122,3 +123,44 @@ def test_too_few_postures_says_why() -> None:
     assert f"of {len(m)} postures: 5 with a reading that is not a finite number" in msg
     assert "20 with a slider reading more than 1 cm outside its stroke" in msg
     assert not isinstance(info.value, InputError)
+
+
+@pytest.mark.parametrize("method", ["fk", "ik-residual"])
+def test_identify_from_a_nominal_that_reaches_nothing_is_a_geometry_error(
+    tmp_path, method: str
+) -> None:
+    camp = synthesize(hexaslide(), 40, 12)
+    m = camp.measurements.subset(camp.valid)
+    path, nominal = _geometry(tmp_path, GOOD.replace("l = 0.69", "l = 1.0"))
+    with pytest.raises(GeometryError) as info:
+        identify(nominal, m, IdentifyOptions(method=method))
+    assert info.value.source == str(path) and info.value.key == "mechanism"
+    msg = info.value.message
+    assert msg.startswith(f"no posture of the run is reachable with this geometry: at the {len(m)}")
+    assert "never inside the stroke" in msg and "10 mm of tolerance is -0.01 to 0.31 m" in msg
+    # a nominal off by the Table-I-like errors (35 mm) is no such thing
+    assert identify(hexaslide(), m, IdentifyOptions(method=method)).success
+
+
+def test_cli_identify_from_a_nominal_that_reaches_nothing_is_one_line(tmp_path) -> None:
+    run = tmp_path / "run.h5"
+    good = subprocess.run(
+        [sys.executable, "-m", "daq.cli", "synth", str(run), "--model", str(EXAMPLE)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+    )
+    assert good.returncode == 0, good.stderr
+    path, _ = _geometry(tmp_path, GOOD.replace("l = 0.69", "l = 1.0"))
+    p = subprocess.run(
+        [sys.executable, "-m", "daq.cli", "identify", str(run), "--model", str(path)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+    )
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in p.stderr
+    assert lines[0].startswith(f"daq: error: {path}: mechanism: no posture of the run is reachable")

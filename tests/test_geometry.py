@@ -130,6 +130,12 @@ BAD = [
         "finite number",
     ),
     (
+        "integer beyond a float",
+        lambda t: t.replace("l = 0.69", "l = 1" + "0" * 400, 1),
+        "mechanism.chain[1].l",
+        "finite number, got an integer of about 401 digits",
+    ),
+    (
         "short vector",
         lambda t: t.replace(
             "B = [0.12256711089903649, -0.10284601754984628, 0.0]", "B = [0.1, 0.2]", 1
