@@ -201,13 +201,21 @@ def load_rig(path: str | Path) -> Rig:
     doc = load_toml(path)
     if "rig" in doc and isinstance(doc["rig"], dict) and "devices" not in doc:
         doc = doc["rig"]
+    return rig_from_dict(doc, path, path.parent)
+
+
+def rig_from_dict(doc: Any, source: str | Path, base_dir: str | Path, prefix: str = "") -> Rig:
+    """Validate a rig table (a rig file's document, or a campaign's inline `[rig]`) and load its
+    geometry, relative to `base_dir`; errors name `source` and the key, after `prefix`."""
+    path = Path(source)
     try:
         spec = RigSpec.model_validate(doc)
     except ValidationError as exc:
-        raise input_error(exc, path) from None
-    geo = (path.parent / spec.geometry).resolve()
+        raise input_error(exc, path, prefix) from None
+    geo = (Path(base_dir) / spec.geometry).resolve()
     try:
         nominal = Geometry.load(geo)
     except GeometryError as exc:
-        raise InputError(str(path), "geometry", str(exc)) from None
+        key = f"{prefix}.geometry" if prefix else "geometry"
+        raise InputError(str(path), key, str(exc)) from None
     return Rig(spec, path, nominal)
