@@ -221,6 +221,7 @@ def _build(
     start: np.ndarray,
     end: np.ndarray | None,
     poses: np.ndarray,
+    move_limits: Limits | None = None,
 ) -> Plan:
     lam = inverse_kinematics(g, poses)
     start_lam = inverse_kinematics(g, start[None])[0]
@@ -232,7 +233,7 @@ def _build(
         order = np.arange(len(poses))
     poses, lam = poses[order], lam[order]
     path = np.vstack([start[None], poses] + ([end[None]] if end is not None else []))
-    moves = plan_moves(g, limits, spec.motion, path)
+    moves = plan_moves(g, move_limits or limits, spec.motion, path)
     return Plan(
         spec=spec,
         stage=stage,
@@ -280,12 +281,22 @@ def plan_rest(spec: PlanSpec, updated: Geometry, first: Plan) -> Plan:
     if not fk.all_converged:
         raise PlanError("postures.adapt", "the updated model cannot place the first stage")
     start = fk.poses[-1]
-    _check_start(updated, limits, start, "last first-stage")
+    # the robot stands where the first stage left it: the platform-orientation limits (choices of
+    # the plan, not the device's) are widened for the moves to include that pose
+    here = evaluate(updated, limits, start[None])
+    move_limits = dataclasses.replace(
+        limits,
+        platform_tilt_deg=max(
+            limits.platform_tilt_deg, math.degrees(float(here.platform_tilt[0])) + 1e-9
+        ),
+        phi_limit_deg=max(limits.phi_limit_deg, math.degrees(float(here.phi[0])) + 1e-9),
+    )
+    _check_start(updated, move_limits, start, "last first-stage")
     rng = np.random.default_rng([spec.postures.seed, 1])
     count = spec.postures.count - spec.adapt.count
     poses = _generate(spec, updated, limits, count, rng, fk.poses)
     end = home_pose(updated) if spec.return_home else None
-    return _build(spec, updated, limits, "rest", start, end, poses)
+    return _build(spec, updated, limits, "rest", start, end, poses, move_limits)
 
 
 def compare_plans(a: Plan, b: Plan) -> dict[str, float]:

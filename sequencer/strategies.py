@@ -39,9 +39,10 @@ def _too_small(got: int, count: int, separation: float, key: str = "postures.cou
             "the measurement subspace is empty with these limits and margins "
             "(see workspace and workspace.model_error)",
         )
+    what = "candidates" if key == "postures.candidates" else "postures"
     return PlanError(
         key,
-        f"{count} postures asked for, but the subspace holds only {got} postures "
+        f"{count} {what} asked for, but the subspace holds only {got} postures "
         f"{separation * 1e3:g} mm apart in slider space (postures.min_separation); "
         "ask for fewer or widen the workspace",
     )
@@ -55,9 +56,12 @@ def random_postures(
     separation: float,
     *,
     key: str = "postures.count",
+    at_least: int | None = None,
 ) -> np.ndarray:
     """`count` seeded random postures (count, 6), no two closer than `separation` (max over the
-    sliders, m). Raises PlanError when the subspace cannot hold that many."""
+    sliders, m). When the subspace cannot hold that many, returns as many as it holds if that is
+    `at_least`, else raises PlanError (the subspace counts as full when a round of draws adds
+    fewer than 1 % of the postures still missing)."""
     kept = np.empty((0, 6))
     for _ in range(30):
         need = count - len(kept)
@@ -70,9 +74,11 @@ def random_postures(
         kept = pool[idx]
         if len(kept) >= count:
             return kept[:count]
-        if added == 0:
+        if added < max(1, need // 100):
             break
-    raise _too_small(len(kept), count, separation, key)
+    if at_least is not None and len(kept) >= at_least:
+        return kept
+    raise _too_small(len(kept), at_least or count, separation, key)
 
 
 def grid_postures(
@@ -84,7 +90,8 @@ def grid_postures(
         raise _too_small(0, count, 0.0)
     xi = (np.arange(lvdt_levels) + 0.5) / lvdt_levels
     phi_lim = math.radians(limits.phi_limit_deg)
-    phis = np.linspace(-phi_lim, phi_lim, phi_levels) if phi_levels > 1 else np.zeros(1)
+    phis = np.linspace(-phi_lim, phi_lim, phi_levels) if phi_levels > 1 and phi_lim > 0 else [0.0]
+    phis = np.asarray(phis)
     best = np.empty((0, 6))
     for k in range(1, 80):
         tilts, azs = [0.0], [0.0]
@@ -142,7 +149,7 @@ def optimal_postures(
             "postures.candidates",
             f"{candidates} candidates cannot give {count} postures (postures.count)",
         )
-    pool = random_postures(g, limits, candidates, rng, separation, key="postures.candidates")
+    pool = random_postures(g, limits, candidates, rng, separation, at_least=count)
     blocks = information_blocks(g, pool, free)
     n_free = blocks.shape[2]
     if prior is None and 4 * count <= n_free:
