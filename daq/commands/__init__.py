@@ -8,5 +8,6 @@ COMMANDS = (
     "inspect",
     "probe",
     "sim_serve",
+    "check",
     # further commands register here
 )

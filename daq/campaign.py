@@ -1,0 +1,445 @@
+"""The campaign file (TOML): what a calibration campaign does, validated with pydantic.
+
+Tables: `[campaign]` (name, seed, output), `rig` (a rig file's path, or an inline `[rig]` table in
+the rig-file format), `geometry` (the nominal, default the rig's), `[postures]`, `[workspace]`,
+`[motion]`, `[settle]`, `[acquire]`, `[faults]`, `[identify]`; every key and its default is in the
+README. Lengths in m, angles in degrees where a key ends in `_deg`, times in s, like the geometry
+file. Every problem is one `InputError` naming the file, the key, the value and what was expected.
+
+`load_campaign(path, overrides)` applies `--set` overrides to the raw document, validates it,
+loads the rig, the geometry and a posture file, and resolves what depends on other keys (the
+posture count of a file, the seeds, the acquisition time). The result, `Campaign`, is one object:
+its `text()` is the resolved campaign as TOML (rig inline, paths absolute), which reads back to
+the same campaign, so that a run can record it and a resume rebuild the same plan
+(`plan_spec()` is what the sequencer plans from).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import tomli_w
+from pydantic import Field, ValidationError, model_validator
+
+from calib import Geometry, GeometryError, InputError
+from calib.files import load_toml
+from calib.identification import LOSSES, METHODS
+from calib.parameters import match_names
+from daq.overrides import Override, apply_overrides, blame
+from daq.posture_file import PostureFile, read_postures
+from daq.rigfile import Rig, rig_from_dict
+from daq.schema import Strict, input_error
+from sequencer import Adapt, Limits, ModelError, Motion, PlanSpec, PostureRequest, Timing
+
+MAX_SEED = 2**63 - 1
+MAX_POSTURES = 100_000
+
+Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+Seed = Annotated[int, Field(ge=0, le=MAX_SEED)]
+
+
+class CampaignMeta(Strict):
+    name: str = "campaign"
+    seed: Seed = 1
+    output: str = "run.h5"
+
+
+class ModelErrorSpec(Strict):
+    lateral: NonNegative = 0.040
+    vertical: NonNegative = 0.005
+    orientation_deg: Annotated[float, Field(ge=0.0, le=10.0)] = 1.0
+
+    def model(self) -> ModelError:
+        return ModelError(self.lateral, self.vertical, self.orientation_deg)
+
+
+def _adapted_error() -> ModelErrorSpec:
+    return ModelErrorSpec(lateral=0.003, vertical=0.003, orientation_deg=0.3)
+
+
+class AdaptSpec(Strict):
+    enabled: bool = False
+    count: Annotated[int, Field(ge=1, le=MAX_POSTURES)] = 25
+    model_error: ModelErrorSpec = Field(default_factory=_adapted_error)
+
+
+class GridSpec(Strict):
+    lvdt_levels: Annotated[int, Field(ge=1, le=20)] = 3
+    phi_levels: Annotated[int, Field(ge=1, le=20)] = 3
+
+
+class PosturesSpec(Strict):
+    count: Annotated[int, Field(gt=0, le=MAX_POSTURES)] | None = None
+    strategy: Literal["random", "grid", "file", "optimal"] = "optimal"
+    file: str | None = None
+    seed: Seed | None = None
+    order: Literal["shortest", "as-given"] = "shortest"
+    min_separation: NonNegative = 0.002
+    candidates: Annotated[int, Field(ge=1, le=200_000)] = 2000
+    criterion: Literal["d", "a"] = "d"
+    grid: GridSpec = Field(default_factory=GridSpec)
+    adapt: AdaptSpec = Field(default_factory=AdaptSpec)
+
+
+class WorkspaceSpec(Strict):
+    tilt_limit_deg: Annotated[float, Field(gt=0.0, le=60.0)] = 20.0
+    platform_tilt_deg: Annotated[float, Field(ge=0.0, le=45.0)] = 6.0
+    phi_limit_deg: Annotated[float, Field(ge=0.0, le=180.0)] = 15.0
+    lvdt_margin: NonNegative = 0.001
+    stroke_margin: NonNegative = 0.002
+    max_condition: Annotated[float, Field(ge=1.0, allow_inf_nan=False)] = 10.0
+    model_error: ModelErrorSpec = Field(default_factory=ModelErrorSpec)
+
+    def limits(self) -> Limits:
+        return Limits(
+            tilt_limit_deg=self.tilt_limit_deg,
+            platform_tilt_deg=self.platform_tilt_deg,
+            phi_limit_deg=self.phi_limit_deg,
+            lvdt_margin=self.lvdt_margin,
+            stroke_margin=self.stroke_margin,
+            max_condition=self.max_condition,
+            model_error=self.model_error.model(),
+        )
+
+
+class MotionSpec(Strict):
+    slider_speed: Positive = 0.025
+    slider_acceleration: Positive = 0.25
+    waypoint_spacing: Positive = 0.005
+    waypoint_spacing_deg: Positive = 1.0
+    setpoint_rate: Annotated[float, Field(gt=0.0, le=10_000.0)] = 100.0
+    return_home: bool = True
+
+    def motion(self) -> Motion:
+        return Motion(
+            self.slider_speed,
+            self.slider_acceleration,
+            self.waypoint_spacing,
+            self.waypoint_spacing_deg,
+            self.setpoint_rate,
+        )
+
+
+class ToleranceSpec(Strict):
+    sliders: Positive = 1e-5
+    lvdt: Positive = 1e-5
+    alpha: Positive = 2e-5
+    beta: Positive = 2e-5
+    phi: Positive = 3e-5
+
+
+class SettleSpec(Strict):
+    mode: Literal["window", "delay"] = "window"
+    window: Positive = 0.5
+    timeout: Positive = 5.0
+    delay: Positive = 1.0
+    tolerance: ToleranceSpec = Field(default_factory=ToleranceSpec)
+
+    @model_validator(mode="after")
+    def _window_fits(self) -> SettleSpec:
+        if self.window >= self.timeout:
+            raise ValueError(
+                f"timeout: {self.timeout} s must be longer than the window ({self.window} s)"
+            )
+        return self
+
+
+class AcquireSpec(Strict):
+    duration: Positive | None = None
+    samples: Annotated[int, Field(ge=1, le=1_000_000)] | None = None
+
+    @model_validator(mode="after")
+    def _one(self) -> AcquireSpec:
+        if self.duration is not None and self.samples is not None:
+            raise ValueError("give acquire.duration or acquire.samples, not both")
+        return self
+
+
+Action = Literal["retry", "skip", "pause", "abort"]
+
+
+class FaultRule(Strict):
+    action: Action = "retry"
+    retries: Annotated[int, Field(ge=0, le=100)] = 2
+    then: Literal["skip", "abort"] = "skip"
+
+
+def _rule(action: Action, **kw: Any) -> Any:
+    return Field(default_factory=lambda: FaultRule(action=action, **kw))
+
+
+# the campaign's fault kinds and the health events (or runtime conditions) they stand for
+FAULT_KINDS = {
+    "stale": "Stale",
+    "sequence_gap": "SequenceGap",
+    "duplicate_frame": "DuplicateFrame",
+    "stuck_value": "StuckValue",
+    "noise_burst": "NoiseBurst",
+    "parse_error": "ParseError",
+    "device_fault": "DeviceFault",
+    "transport_down": "TransportDown",
+    "guard_stop": "GuardStop",
+    "in_position_timeout": "InPositionTimeout",
+    "settle_timeout": "SettleTimeout",
+}
+
+
+class FaultsSpec(Strict):
+    pause_timeout: Positive = 30.0
+    stale: FaultRule = _rule("retry")
+    sequence_gap: FaultRule = _rule("retry")
+    duplicate_frame: FaultRule = _rule("retry")
+    stuck_value: FaultRule = _rule("retry")
+    noise_burst: FaultRule = _rule("retry")
+    parse_error: FaultRule = _rule("retry")
+    device_fault: FaultRule = _rule("abort")
+    transport_down: FaultRule = _rule("pause")
+    guard_stop: FaultRule = _rule("skip")
+    in_position_timeout: FaultRule = _rule("retry")
+    settle_timeout: FaultRule = _rule("retry")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _shorthand(cls, v: Any) -> Any:
+        """`stale = "skip"` is `stale = { action = "skip" }`."""
+        if isinstance(v, dict):
+            return {k: {"action": r} if isinstance(r, str) else r for k, r in v.items()}
+        return v
+
+    def rules(self) -> dict[str, FaultRule]:
+        """The rule for every health event kind (`Stale`, `SequenceGap`, ...)."""
+        return {kind: getattr(self, key) for key, kind in FAULT_KINDS.items()}
+
+
+class IdentifySpec(Strict):
+    enabled: bool = True
+    method: Literal[METHODS] = "fk"  # type: ignore[valid-type]
+    holdout: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.2
+    fix: list[str] = Field(default_factory=list)
+    loss: Literal[LOSSES] = "linear"  # type: ignore[valid-type]
+
+
+class CampaignSpec(Strict):
+    campaign: CampaignMeta = Field(default_factory=CampaignMeta)
+    rig: str | dict[str, Any]
+    geometry: str | None = None
+    postures: PosturesSpec = Field(default_factory=PosturesSpec)
+    workspace: WorkspaceSpec = Field(default_factory=WorkspaceSpec)
+    motion: MotionSpec = Field(default_factory=MotionSpec)
+    settle: SettleSpec = Field(default_factory=SettleSpec)
+    acquire: AcquireSpec = Field(default_factory=AcquireSpec)
+    faults: FaultsSpec = Field(default_factory=FaultsSpec)
+    identify: IdentifySpec = Field(default_factory=IdentifySpec)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Campaign:
+    """A validated, resolved campaign: `spec` with every default and dependent value filled in
+    (the rig inline, paths absolute), the rig, the nominal geometry, the postures of a file; the
+    files read (`inputs`), the nominal's path as the campaign names it (`geometry_path`)."""
+
+    path: Path
+    spec: CampaignSpec
+    rig: Rig
+    nominal: Geometry
+    postures_file: PostureFile | None
+    overrides: tuple[Override, ...]
+    inputs: tuple[Path, ...]
+    geometry_path: Path
+
+    def text(self) -> str:
+        """The resolved campaign as TOML; `loads_campaign` reads it back to the same campaign."""
+        head = [f"# resolved from {self.path}"]
+        head += [f"# --set {ov.text}" for ov in self.overrides]
+        return "\n".join(head) + "\n" + tomli_w.dumps(_dump(self.spec))
+
+    def plan_spec(self) -> PlanSpec:
+        """What the sequencer plans from."""
+        s = self.spec
+        p = s.postures
+        assert p.count is not None and p.seed is not None and s.acquire.duration is not None
+        req = PostureRequest(
+            strategy=p.strategy,
+            count=p.count,
+            seed=p.seed,
+            separation=p.min_separation,
+            candidates=p.candidates,
+            criterion=p.criterion,
+            lvdt_levels=p.grid.lvdt_levels,
+            phi_levels=p.grid.phi_levels,
+            rows=self.postures_file.poses if self.postures_file else None,
+            order=p.order,
+            fixed=tuple(s.identify.fix),
+        )
+        timing = Timing(
+            settle_mode=s.settle.mode,
+            window=s.settle.window,
+            timeout=s.settle.timeout,
+            delay=s.settle.delay,
+            acquire=s.acquire.duration,
+        )
+        adapt = Adapt(p.adapt.count, p.adapt.model_error.model()) if p.adapt.enabled else None
+        return PlanSpec(
+            postures=req,
+            limits=s.workspace.limits(),
+            motion=s.motion.motion(),
+            timing=timing,
+            return_home=s.motion.return_home,
+            adapt=adapt,
+        )
+
+
+def _dump(spec: CampaignSpec) -> dict[str, Any]:
+    return spec.model_dump(mode="python", exclude_none=True)
+
+
+def _validation(exc: ValidationError, source: Path, overrides: Sequence[Override], prefix=""):
+    err = input_error(exc, source, prefix)
+    return InputError(err.source, err.key, err.message + blame(err.key, overrides))
+
+
+def _slowest_rate(rig: Rig) -> float:
+    """The slowest stream rate (Hz) among the rig's devices, for acquire.samples."""
+    rates = []
+    for dev in rig.spec.devices.values():
+        for k in ("rate_hz", "update_hz", "status_hz"):
+            v = dev.settings.get(k)
+            if isinstance(v, int | float) and not isinstance(v, bool) and v > 0:
+                rates.append(float(v))
+    return min(rates) if rates else 50.0
+
+
+def load_campaign(path: str | Path, overrides: Sequence[Override] = ()) -> Campaign:
+    """Read, override, validate and resolve a campaign file."""
+    path = Path(path)
+    return _resolve(load_toml(path), path, tuple(overrides))
+
+
+def loads_campaign(text: str, source: str | Path) -> Campaign:
+    """Read a campaign from TOML text (a recorded `Campaign.text()`); `source` names it and
+    anchors its relative paths."""
+    from calib.files import parse_toml
+
+    return _resolve(parse_toml(text, str(source)), Path(source), ())
+
+
+def _read_rig_file(path: Path) -> dict[str, Any]:
+    doc = load_toml(path, "rig")
+    if "rig" in doc and isinstance(doc["rig"], dict) and "devices" not in doc:
+        return doc["rig"]  # a campaign file that holds its rig inline
+    return doc
+
+
+def _resolve(doc: dict[str, Any], path: Path, overrides: tuple[Override, ...]) -> Campaign:
+    base = path.parent
+    below_rig = [ov for ov in overrides if ov.parts[0] == "rig" and len(ov.parts) > 1]
+    apply_overrides(doc, [ov for ov in overrides if ov not in below_rig])
+    rig_file = isinstance(doc.get("rig"), str)
+    if not rig_file:
+        apply_overrides(doc, below_rig)
+    try:
+        spec = CampaignSpec.model_validate(doc)
+    except ValidationError as exc:
+        raise _validation(exc, path, overrides) from None
+    inputs = [path]
+    # the rig: a rig file (which `--set rig.KEY=...` reaches into) or an inline table
+    if isinstance(spec.rig, str):
+        rig_path = base / spec.rig
+        rig_doc = _read_rig_file(rig_path)
+        apply_overrides(rig_doc, below_rig, strip=1)
+        try:
+            rig = rig_from_dict(rig_doc, rig_path, rig_path.parent)
+        except InputError as exc:
+            why = exc.message + blame(exc.key, below_rig, "rig")
+            raise InputError(exc.source, exc.key, why) from None
+        inputs.append(rig_path)
+        rig_base = rig_path.parent
+    else:
+        try:
+            rig = rig_from_dict(spec.rig, path, base, prefix="rig")
+        except InputError as exc:
+            why = exc.message + blame(exc.key, overrides)
+            raise InputError(exc.source, exc.key, why) from None
+        rig_base = base
+    rig_geometry = rig_base / rig.spec.geometry
+    # the nominal geometry
+    if spec.geometry is not None:
+        geo_path = base / spec.geometry
+        try:
+            nominal = Geometry.load(geo_path)
+        except GeometryError as exc:
+            raise InputError(
+                str(path), "geometry", str(exc) + blame("geometry", overrides)
+            ) from None
+    else:
+        geo_path, nominal = rig_geometry, rig.nominal
+    inputs.append(geo_path)
+    if rig_geometry.resolve() != geo_path.resolve():
+        inputs.append(rig_geometry)
+    # postures
+    p = spec.postures
+    pfile: PostureFile | None = None
+    updates: dict[str, Any] = {}
+    if p.strategy == "file":
+        if p.file is None:
+            raise InputError(str(path), "postures.file", "missing (required by strategy 'file')")
+        pfile = read_postures(base / p.file)
+        inputs.append(base / p.file)
+        n = len(pfile.poses)
+        if p.count is not None and p.count != n:
+            raise InputError(
+                str(path),
+                "postures.count",
+                f"{p.count} does not match the {n} postures of {p.file}"
+                + blame("postures.count", overrides),
+            )
+        updates["count"] = n
+        updates["file"] = str((base / p.file).resolve())
+    elif p.count is None:
+        updates["count"] = 100
+    count = updates.get("count", p.count)
+    if p.seed is None:
+        updates["seed"] = spec.campaign.seed
+    if p.adapt.enabled and p.adapt.count >= count:
+        raise InputError(
+            str(path),
+            "postures.adapt.count",
+            f"{p.adapt.count} leaves no posture for the second stage (postures.count = {count})",
+        )
+    # identification
+    ident = spec.identify
+    try:
+        free = ~match_names(ident.fix)
+    except InputError as exc:
+        raise InputError(str(path), "identify.fix", f"{exc.key!r} {exc.message}") from None
+    n_free = int(free.sum())
+    used = math.floor(count * (1.0 - ident.holdout))
+    if ident.enabled and 4 * used <= n_free:
+        need = math.ceil((n_free // 4 + 1) / (1.0 - ident.holdout))
+        raise InputError(
+            str(path),
+            "postures.count",
+            f"{count} postures ({used} after the hold-out) give {4 * used} equations for "
+            f"{n_free} parameters: identify.enabled needs at least {need}"
+            + blame("postures.count", overrides),
+        )
+    acquire = spec.acquire
+    if acquire.duration is None:
+        duration = acquire.samples / _slowest_rate(rig) if acquire.samples else 0.5
+        acquire = acquire.model_copy(update={"duration": duration})
+    rig_dump = rig.spec.model_dump(mode="python", exclude_none=True)
+    rig_dump["geometry"] = str(rig_geometry.resolve())
+    resolved = spec.model_copy(
+        update={
+            "rig": rig_dump,
+            "geometry": str(geo_path.resolve()),
+            "postures": p.model_copy(update=updates),
+            "acquire": acquire,
+        }
+    )
+    return Campaign(path, resolved, rig, nominal, pfile, overrides, tuple(inputs), geo_path)

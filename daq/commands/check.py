@@ -1,0 +1,66 @@
+"""`daq check CAMPAIGN.toml [--set KEY=VALUE ...] [--plan-out PLAN.csv]`: validate a campaign and
+make its plan, every posture, waypoint and setpoint checked, and print a summary to judge it by.
+
+It touches no device, starts no simulator and writes nothing but `--plan-out` (the postures in
+visiting order, readable as a posture file), through the safe writer: checked before any work,
+refused if it exists unless `--force`.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+
+def register(sub: Any, common: argparse.ArgumentParser) -> None:
+    s = sub.add_parser(
+        "check", parents=[common], help="validate a campaign and check its plan (no device)"
+    )
+    s.add_argument("campaign", metavar="CAMPAIGN.toml")
+    s.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a campaign key (repeatable), e.g. postures.count=20",
+    )
+    s.add_argument("--plan-out", metavar="PLAN.csv", help="write the planned postures (CSV)")
+    s.add_argument("--force", action="store_true", help="replace PLAN.csv if it exists")
+    s.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from calib import InputError
+    from daq.campaign import load_campaign
+    from daq.console import make_console
+    from daq.overrides import parse_override
+    from daq.plan_report import check_campaign, plan_table, print_summary
+    from daq.safe_write import Output, check_outputs, write_text
+    from sequencer import PlanError
+
+    path = Path(args.campaign)
+    overrides = [parse_override(text) for text in args.overrides]
+    out = Path(args.plan_out) if args.plan_out else None
+    outputs = [Output(out, "--plan-out")] if out else []
+    check_outputs(outputs, inputs=[path], force=args.force)
+    campaign = load_campaign(path, overrides)
+    check_outputs(outputs, inputs=list(campaign.inputs), force=args.force)
+    try:
+        summary = check_campaign(campaign)
+    except PlanError as exc:
+        if exc.row is not None and campaign.postures_file is not None:
+            pf = campaign.postures_file
+            raise InputError(
+                str(pf.path), pf.where(exc.row), exc.message.split(": ", 1)[1]
+            ) from None
+        raise InputError(str(path), exc.key, exc.message) from None
+    if out is not None:
+        write_text(out, plan_table(summary))
+    console = make_console(100)
+    if not args.quiet:
+        print_summary(summary, console)
+    if out is not None:
+        console.print(f"plan written to {out}")
+    return 0
