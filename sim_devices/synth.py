@@ -80,3 +80,39 @@ def synthesize(
         arr[bad] = np.nan
     meas = Measurements(joints, lvdt_m, alpha_m, beta_m, phi_m, pose_cmd)
     return SynthCampaign(nominal, truth, pose_cmd, pose_true, meas, valid, seed)
+
+
+def synthesize_at(
+    nominal: Geometry,
+    truth: Geometry,
+    pose_cmd: np.ndarray,
+    seed: int,
+    *,
+    sensors: SensorModel | None = None,
+) -> SynthCampaign:
+    """What the simulated rig records at the given commanded poses (N, 6) of a plan: commanded
+    by nominal inverse kinematics, reached with the servos' control error on the `truth` rig,
+    read through the sensor models; a posture whose true pose leaves the LVDT range, or whose true
+    forward kinematics fails, is kept with valid = False."""
+    rng = np.random.default_rng(seed)
+    sensors = sensors or SensorModel()
+    pose_cmd = np.atleast_2d(np.asarray(pose_cmd, dtype=float))
+    n = len(pose_cmd)
+    lam_act = servo_position(inverse_kinematics(nominal, pose_cmd), sensors, rng)
+    fk = forward_kinematics(truth, lam_act, pose_cmd)
+    pose_true = fk.poses
+    valid = fk.converged.copy()
+    lvdt, alpha, beta = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
+    if np.any(valid):
+        lvdt[valid], alpha[valid], beta[valid] = device_readings(truth, pose_true[valid, :3])
+    with np.errstate(invalid="ignore"):
+        valid &= np.abs(lvdt) <= truth.lvdt_range
+    joints = slider_reading(lam_act, sensors, rng)
+    lvdt_m = lvdt_reading(np.nan_to_num(lvdt), sensors, rng)
+    alpha_m = decode_inclinometer(inclinometer_code(np.nan_to_num(alpha), sensors, rng), sensors)
+    beta_m = decode_inclinometer(inclinometer_code(np.nan_to_num(beta), sensors, rng), sensors)
+    phi_m = decode_rotary(rotary_count(np.nan_to_num(pose_true[:, 5]), sensors, rng), sensors)
+    for arr in (lvdt_m, alpha_m, beta_m, phi_m):
+        arr[~valid] = np.nan
+    meas = Measurements(joints, lvdt_m, alpha_m, beta_m, phi_m, pose_cmd)
+    return SynthCampaign(nominal, truth, pose_cmd, pose_true, meas, valid, seed)
