@@ -96,6 +96,7 @@ def test_set_errors_name_the_override(work: Path) -> None:
     assert r.returncode == 2 and r.stderr.startswith("daq: error: --set: nonsense: expected")
 
 
+@pytest.mark.slow
 def test_check_the_example_and_write_the_plan(work: Path) -> None:
     r = daq(str(EXAMPLES / "campaign.toml"), "--plan-out", "plan.csv", cwd=work)
     assert r.returncode == 0, r.stderr
