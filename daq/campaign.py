@@ -17,7 +17,6 @@ the same campaign, so that a run can record it and a resume rebuild the same pla
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -258,11 +257,21 @@ class Campaign:
         head += [f"# --set {ov.text}" for ov in self.overrides]
         return "\n".join(head) + "\n" + tomli_w.dumps(_dump(self.spec))
 
+    @property
+    def acquire_duration(self) -> float:
+        """Seconds of acquisition per posture: `acquire.duration`, or `acquire.samples` of the
+        rig's slowest channel."""
+        a = self.spec.acquire
+        if a.duration is not None:
+            return a.duration
+        assert a.samples is not None
+        return a.samples / _slowest_rate(self.rig)
+
     def plan_spec(self) -> PlanSpec:
         """What the sequencer plans from."""
         s = self.spec
         p = s.postures
-        assert p.count is not None and p.seed is not None and s.acquire.duration is not None
+        assert p.count is not None and p.seed is not None
         req = PostureRequest(
             strategy=p.strategy,
             count=p.count,
@@ -281,7 +290,7 @@ class Campaign:
             window=s.settle.window,
             timeout=s.settle.timeout,
             delay=s.settle.delay,
-            acquire=s.acquire.duration,
+            acquire=self.acquire_duration,
         )
         adapt = Adapt(p.adapt.count, p.adapt.model_error.model()) if p.adapt.enabled else None
         return PlanSpec(
@@ -298,8 +307,8 @@ def _dump(spec: CampaignSpec) -> dict[str, Any]:
     return spec.model_dump(mode="python", exclude_none=True)
 
 
-def _validation(exc: ValidationError, source: Path, overrides: Sequence[Override], prefix=""):
-    err = input_error(exc, source, prefix)
+def _validation(exc: ValidationError, source: Path, overrides: Sequence[Override]) -> InputError:
+    err = input_error(exc, source)
     return InputError(err.source, err.key, err.message + blame(err.key, overrides))
 
 
@@ -418,9 +427,13 @@ def _resolve(doc: dict[str, Any], path: Path, overrides: tuple[Override, ...]) -
     except InputError as exc:
         raise InputError(str(path), "identify.fix", f"{exc.key!r} {exc.message}") from None
     n_free = int(free.sum())
-    used = math.floor(count * (1.0 - ident.holdout))
+
+    def identified(n: int) -> int:  # as `calib.evaluation.split_holdout` splits
+        return n - round(ident.holdout * n)
+
+    used = identified(count)
     if ident.enabled and 4 * used <= n_free:
-        need = math.ceil((n_free // 4 + 1) / (1.0 - ident.holdout))
+        need = next(n for n in range(count, 100 * n_free) if 4 * identified(n) > n_free)
         raise InputError(
             str(path),
             "postures.count",
@@ -429,9 +442,8 @@ def _resolve(doc: dict[str, Any], path: Path, overrides: tuple[Override, ...]) -
             + blame("postures.count", overrides),
         )
     acquire = spec.acquire
-    if acquire.duration is None:
-        duration = acquire.samples / _slowest_rate(rig) if acquire.samples else 0.5
-        acquire = acquire.model_copy(update={"duration": duration})
+    if acquire.duration is None and acquire.samples is None:
+        acquire = acquire.model_copy(update={"duration": 0.5})
     rig_dump = rig.spec.model_dump(mode="python", exclude_none=True)
     rig_dump["geometry"] = str(rig_geometry.resolve())
     resolved = spec.model_copy(

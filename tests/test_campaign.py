@@ -56,7 +56,11 @@ def test_example_resolves(tmp_path: Path) -> None:
 
 
 def test_resolved_text_reads_back_to_the_same_campaign_and_plan(tmp_path: Path) -> None:
-    c = load_campaign(EXAMPLE, sets("postures.count=24", "rig.sim.speed=5", "campaign.seed=9"))
+    c = load_campaign(
+        EXAMPLE,
+        sets("postures.count=24", "rig.sim.speed=5", "campaign.seed=9", "acquire.samples=100"),
+    )
+    assert c.acquire_duration == 2.0  # 100 samples of the panel meter at 50 Hz
     text = c.text()
     assert "# --set rig.sim.speed=5" in text
     again = loads_campaign(text, tmp_path / "recorded.toml")
