@@ -209,6 +209,19 @@ class Evaluation:
         return f"condition number {self.condition[i]:.3g} above {lim.max_condition:g} (singular)"
 
 
+CHUNK = 65_536  # rows evaluated at once: bounds the memory of the (N, 6, 3) intermediates
+
+
+def slider_positions(g: Geometry, poses: np.ndarray) -> np.ndarray:
+    """Inverse kinematics (N, 6) of poses (N, 6), in chunks of CHUNK rows."""
+    poses = np.atleast_2d(np.asarray(poses, dtype=float))
+    if len(poses) <= CHUNK:
+        return inverse_kinematics(g, poses)
+    return np.concatenate(
+        [inverse_kinematics(g, poses[i : i + CHUNK]) for i in range(0, len(poses), CHUNK)]
+    )
+
+
 def evaluate(
     g: Geometry,
     limits: Limits,
@@ -218,8 +231,26 @@ def evaluate(
     condition: bool = True,
 ) -> Evaluation:
     """Evaluate every limit for poses (N, 6); `sliders` are their inverse kinematics if already
-    known; `condition=False` skips the (costly) condition numbers, left NaN."""
+    known; `condition=False` skips the (costly) condition numbers, left NaN. Large N is
+    evaluated in chunks of CHUNK rows."""
     poses = np.atleast_2d(np.asarray(poses, dtype=float))
+    if len(poses) > CHUNK:
+        parts = [
+            evaluate(
+                g,
+                limits,
+                poses[i : i + CHUNK],
+                None if sliders is None else sliders[i : i + CHUNK],
+                condition=condition,
+            )
+            for i in range(0, len(poses), CHUNK)
+        ]
+        fields = {
+            f.name: np.concatenate([getattr(e, f.name) for e in parts])
+            for f in dataclasses.fields(Evaluation)
+            if f.name not in ("limits", "lvdt_range")
+        }
+        return Evaluation(**fields, limits=limits, lvdt_range=g.lvdt_range)
     n = len(poses)
     lam = inverse_kinematics(g, poses) if sliders is None else np.asarray(sliders, dtype=float)
     me = limits.model_error

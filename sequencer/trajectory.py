@@ -24,12 +24,21 @@ import math
 import numpy as np
 
 from calib.geometry import Geometry
-from calib.kinematics import inverse_kinematics
 from sequencer.devicecoords import from_device, to_device
 from sequencer.errors import PlanError
 from sequencer.limits import Limits
-from sequencer.subspace import Evaluation, evaluate
+from sequencer.subspace import Evaluation, evaluate, slider_positions
 from sequencer.timelaw import Profiles, path_parameter, profiles
+
+MAX_POINTS = 10_000_000  # waypoints or setpoints of a plan: about 1.5 GB of arrays at the bound
+
+
+def _bounded(n: int, what: str, hint: str) -> None:
+    if n > MAX_POINTS:
+        raise PlanError(
+            "motion",
+            f"the plan would need {n:,} {what} (at most {MAX_POINTS:,}): {hint}",
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,7 +152,7 @@ def _setpoints(
     sq = qa[smove] + ss[:, None] * (qb - qa)[smove]
     sposes = from_device(g, limits, sq)
     sposes[last] = pb[which]
-    return smove, st, sposes, inverse_kinematics(g, sposes)
+    return smove, st, sposes, slider_positions(g, sposes)
 
 
 def _peaks(
@@ -194,6 +203,7 @@ def plan_moves(
     qa, qb, pa, pb = q[:-1], q[1:], path[:-1], path[1:]
     n_moves = len(qa)
     nseg = _segments(qa, qb, pa, pb, motion)
+    _bounded(int(np.sum(nseg + 1)), "waypoints", "widen motion.waypoint_spacing(_deg)")
     wp_off = np.concatenate([[0], np.cumsum(nseg + 1)])
     wmove = np.repeat(np.arange(n_moves), nseg + 1)
     local = np.arange(wp_off[-1]) - wp_off[wmove]
@@ -202,10 +212,15 @@ def plan_moves(
     wposes = from_device(g, limits, wq)
     wposes[wp_off[:-1]] = pa  # the ends exactly
     wposes[wp_off[1:] - 1] = pb
-    wlam = inverse_kinematics(g, wposes)
+    wlam = slider_positions(g, wposes)
     d1, d2 = _derivative_bounds(ws, wlam, wmove, n_moves)
     starts = wlam[wp_off[:-1]]
     prof = profiles(d1, d2, motion.speed, motion.accel, motion.rate)
+    _bounded(
+        int(np.sum(np.round(prof.rounded * motion.rate))),
+        "setpoints",
+        "raise motion.slider_speed or lower motion.setpoint_rate or postures.count",
+    )
     smove, st, sposes, slam = _setpoints(g, limits, motion, prof, (qa, qb, pb), np.arange(n_moves))
     for _ in range(6):
         # the waypoints' differences can miss a peak between them: measure the peaks on the
