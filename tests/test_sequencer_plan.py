@@ -208,3 +208,27 @@ def test_adapt_plans_the_rest_on_the_intermediate_identification(campaign) -> No
     tilt_first = np.max(_tilts(first.poses)[0])
     tilt_rest = np.max(_tilts(rest.poses)[0])
     assert math.degrees(tilt_rest) > 15.0 > 10.0 > math.degrees(tilt_first)
+
+
+@pytest.mark.parametrize("rig_name", ["default", "vertical-rails", "short-device-link"])
+@pytest.mark.parametrize("strategy", ["random", "grid", "optimal"])
+def test_every_strategy_plans_inside_on_every_rig(rig_name: str, strategy: str) -> None:
+    from sequencer import PlanSpec, PostureRequest
+    from sequencer.design import identifiability, information_blocks
+    from tests.conftest import RIGS
+
+    g = RIGS[rig_name]()
+    spec = PlanSpec(postures=PostureRequest(strategy=strategy, count=40, candidates=400))
+    p = make_plan(spec, g)
+    assert len(p) == 40 and p.check.ok.all()
+    assert p.moves.setpoint_check.ok.all() and p.moves.waypoint_check.ok.all()
+    assert identifiability(information_blocks(g, p.poses)).rank == 56
+    # distinct postures, in an order much shorter than the strategy's own
+    assert len(np.unique(np.round(p.sliders, 9), axis=0)) == 40
+    given = np.vstack([p.start, p.poses[np.argsort(p.source)], p.start])
+    lam_given = inverse_kinematics(g, given)
+    lam_plan = inverse_kinematics(g, p.path)
+    assert (
+        np.abs(np.diff(lam_plan, axis=0)).max(axis=1).sum()
+        < np.abs(np.diff(lam_given, axis=0)).max(axis=1).sum()
+    )
