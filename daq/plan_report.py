@@ -306,9 +306,12 @@ def print_summary(s: PlanSummary, console: Console) -> None:
 
 
 def plan_table(s: PlanSummary) -> str:
-    """The postures of every stage in visiting order, CSV (readable as a posture file)."""
+    """The postures of every stage in visiting order, CSV (readable as a posture file): the
+    stage, the visit, the strategy's row, the pose, the slider positions (mm), the duration of the
+    move that reaches it and the estimated arrival time (s, the second stage counted from the end
+    of the first, without the intermediate identification)."""
     poses, cols = [], {k: [] for k in ("stage", "visit", "source_row")}
-    sliders, arrive = [], []
+    sliders, arrive, move = [], [], []
     offset = 0.0
     for p in s.plans:
         poses.append(p.poses)
@@ -316,11 +319,13 @@ def plan_table(s: PlanSummary) -> str:
         cols["visit"] += list(range(1, len(p) + 1))
         cols["source_row"] += list(p.source + 1)
         sliders.append(p.sliders)
+        move.append(p.moves.duration[: len(p)])
         arrive.append(offset + p.arrival_times())
-        offset += p.durations()["total"] + (p.moves.duration[-1] if p.end is not None else 0.0)
+        offset += p.durations()["total"]
     lam = np.vstack(sliders) * 1e3
     extra: dict[str, np.ndarray] = {k: np.asarray(v) for k, v in cols.items()}
     for i in range(6):
         extra[f"slider{i + 1}_mm"] = lam[:, i]
+    extra["move_s"] = np.concatenate(move)
     extra["arrival_s"] = np.concatenate(arrive)
     return posture_table(np.vstack(poses), extra)
