@@ -1,4 +1,4 @@
-"""Reading input files defensively: regular files only, bounded size, UTF-8 text, TOML.
+"""Reading input files defensively: regular files only, bounded size, UTF-8 text, TOML, JSON.
 
 Every input a command reads goes through here, so that a FIFO never blocks the command, a device
 node or directory is refused, a binary or latin-1 file is told as such, and a TOML syntax error
@@ -10,6 +10,7 @@ the check and the read (a local user racing the command); both are beyond a cali
 
 from __future__ import annotations
 
+import json
 import os
 import stat
 import tomllib
@@ -87,6 +88,8 @@ def parse_toml(text: str, source: str, key: str = "") -> dict[str, Any]:
     """Parse TOML text; a syntax error is one line naming the source and the line."""
     try:
         return tomllib.loads(text)
+    except RecursionError:  # tomllib parses nested arrays and inline tables recursively
+        raise InputError(source, key, "not valid TOML (nested too deeply)") from None
     except tomllib.TOMLDecodeError as exc:
         reason = str(exc).split(" (at ", 1)[0]
         where = str(exc)[len(reason) :].strip(" ()")
@@ -97,3 +100,25 @@ def parse_toml(text: str, source: str, key: str = "") -> dict[str, Any]:
 def load_toml(path: str | Path, key: str = "") -> dict[str, Any]:
     """Read a TOML file defensively (see `read_text`) and parse it."""
     return parse_toml(read_text(path, key), str(path), key)
+
+
+def load_json(path: str | Path, key: str = "", limit: int = MAX_TEXT_BYTES) -> Any:
+    """Read a JSON file defensively (see `read_text`) and parse it; NaN and Infinity, which are
+    not JSON, are refused, and so is nesting too deep to parse."""
+
+    def no_constant(name: str) -> Any:
+        raise ValueError(f"{name} is not a JSON value")
+
+    text = read_text(path, key, limit)
+    if text.startswith("\ufeff"):
+        raise InputError(str(path), key, "not valid JSON (starts with a byte-order mark)")
+    try:
+        return json.loads(text, parse_constant=no_constant)
+    except RecursionError:
+        raise InputError(str(path), key, "not valid JSON (nested too deeply)") from None
+    except json.JSONDecodeError as exc:
+        raise InputError(
+            str(path), key, f"not valid JSON ({exc.msg.lower()}, line {exc.lineno})"
+        ) from None
+    except ValueError as exc:
+        raise InputError(str(path), key, f"not valid JSON ({exc})") from None

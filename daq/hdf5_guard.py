@@ -24,7 +24,17 @@ from typing import Any, TypeVar
 from calib.errors import InputError
 
 T = TypeVar("T")
-DEFAULT_DEADLINE_S = float(os.environ.get("HEXDAQ_HDF5_DEADLINE_S", "10"))
+DEFAULT_DEADLINE_S = 10.0
+DEADLINE_ENV = "HEXDAQ_HDF5_DEADLINE_S"  # overrides the default deadline, in seconds
+
+
+def default_deadline() -> float:
+    """The deadline of a read: `HEXDAQ_HDF5_DEADLINE_S` when it is a positive number, else 10 s."""
+    try:
+        value = float(os.environ.get(DEADLINE_ENV, DEFAULT_DEADLINE_S))
+    except ValueError:
+        return DEFAULT_DEADLINE_S
+    return value if 0.0 < value < float("inf") else DEFAULT_DEADLINE_S
 
 
 def _child(conn: Any, fn: Callable[..., Any], args: tuple[Any, ...]) -> None:
@@ -33,7 +43,9 @@ def _child(conn: Any, fn: Callable[..., Any], args: tuple[Any, ...]) -> None:
     except InputError as exc:
         result = ("input", (exc.source, exc.key, exc.message))
     except BaseException as exc:  # reported to the parent, which decides
-        result = ("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}")
+        reason = exc.args[0] if exc.args and isinstance(exc.args[0], str) else str(exc)
+        reason = reason.replace("synchronously ", "").strip() or type(exc).__name__
+        result = ("error", f"{reason}\n{type(exc).__name__}\n{traceback.format_exc()}")
     try:
         conn.send_bytes(pickle.dumps(result))
     except BaseException:
@@ -50,7 +62,7 @@ def call_with_deadline(
     `InputError`s raised by `fn` come back as they were; other exceptions become an
     `InputError` naming the file, since they mean the library could not read it.
     """
-    deadline_s = DEFAULT_DEADLINE_S if deadline_s is None else deadline_s
+    deadline_s = default_deadline() if deadline_s is None else deadline_s
     ctx = multiprocessing.get_context("fork")
     parent, child = ctx.Pipe(duplex=False)
     proc = ctx.Process(target=_child, args=(child, fn, (path, *args)), daemon=True)
@@ -79,5 +91,5 @@ def call_with_deadline(
         return value  # type: ignore[no-any-return]
     if kind == "input":
         raise InputError(*value)
-    first = str(value).splitlines()[0]
+    first = (str(value).splitlines() or ["unknown reason"])[0]
     raise InputError(str(path), "", f"cannot be read as a run file ({first})")
