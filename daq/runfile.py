@@ -5,6 +5,13 @@ string, the nominal geometry TOML) and `/postures/` with datasets of equal lengt
 (N, 6), joints (N, 6), lvdt, alpha, beta, phi (N,), each with a `units` attribute, and valid (N,)
 bool. Simulated runs add `/sim/truth` (the true geometry TOML). Identification results go under
 `/calibration/NNN/` (see `save_calibration`).
+
+Array datasets are written with a Fletcher-32 checksum (HDF5's own), and the file format's
+metadata carries checksums too, so damage inside them is told when read. What no checksum covers
+is the global heap holding variable-length strings (`/model/nominal`, `/sim/truth`): damage there
+can hang the HDF5 library, which is why every read runs with a deadline (`daq.hdf5_guard`).
+A file whose consistency flags say a writer has it open is read as a SWMR reader, and only then
+(a SWMR reader skips HDF5's check of a truncated file).
 """
 
 from __future__ import annotations
@@ -48,6 +55,19 @@ class RunData:
     truth: Geometry | None
     attrs: dict[str, Any]
     calibrations: tuple[str, ...]
+    # the file's consistency flags say a writer has it open (or stopped without closing it): it
+    # could be read only as a SWMR reader, and cannot be extended (`--save`) as it stands
+    open_for_writing: bool = False
+
+
+# what h5py raises for a damaged file or an object it cannot open or read
+H5_ERRORS = (OSError, RuntimeError, KeyError, ValueError, TypeError)
+
+
+def h5_reason(exc: BaseException) -> str:
+    """The HDF5 library's reason in `exc`, without Python's quoting or exception name."""
+    text = exc.args[0] if exc.args and isinstance(exc.args[0], str) else str(exc)
+    return text.replace("synchronously ", "").strip() or type(exc).__name__
 
 
 def _now() -> str:
@@ -87,26 +107,48 @@ def write_run(
             "phi": m.phi,
         }
         for name, (_, units) in POSTURE_FIELDS.items():
-            ds = grp.create_dataset(name, data=np.asarray(data[name], dtype=float))
+            ds = _checked_dataset(grp, name, np.asarray(data[name], dtype=float))
             ds.attrs["units"] = units
-        grp.create_dataset("valid", data=np.asarray(valid, dtype=bool))
+        _checked_dataset(grp, "valid", np.asarray(valid, dtype=bool))
         if truth is not None:
             f.create_dataset("sim/truth", data=truth.dumps())
         for name, arr in (extra or {}).items():
-            f.create_dataset(name, data=arr)
+            _checked_dataset(f, name, np.asarray(arr))
+
+
+def _checked_dataset(parent: h5py.Group, name: str, data: np.ndarray) -> h5py.Dataset:
+    """A dataset with a Fletcher-32 checksum on its data where HDF5 allows one (not on scalars
+    or empty arrays), so that damaged posture data is told when read, not used."""
+    if data.ndim == 0 or data.size == 0:
+        return parent.create_dataset(name, data=data)
+    return parent.create_dataset(name, data=data, fletcher32=True)
+
+
+def _get(parent: h5py.Group, name: str, path: Path, key: str) -> Any:
+    """`parent[name]`, or None if there is no such link; a link that cannot be followed (an
+    external file that is missing, a loop of soft links) is told naming `key`."""
+    try:
+        if name not in parent:
+            return None
+        return parent[name]
+    except H5_ERRORS as exc:
+        raise InputError(str(path), key, f"cannot be opened ({h5_reason(exc)})") from None
 
 
 def _string(f: h5py.File, key: str, path: Path) -> str:
-    if key not in f:
+    ds = _get(f, key, path, "/" + key)
+    if ds is None:
         raise InputError(str(path), "/" + key, "missing")
-    ds = f[key]
     if (
         not isinstance(ds, h5py.Dataset)
         or ds.shape != ()
         or h5py.check_string_dtype(ds.dtype) is None
     ):
         raise InputError(str(path), "/" + key, "must be a scalar string dataset")
-    value = ds[()]
+    try:
+        value = ds[()]
+    except H5_ERRORS as exc:
+        raise InputError(str(path), "/" + key, f"cannot be read ({h5_reason(exc)})") from None
     try:
         return value.decode("utf-8") if isinstance(value, bytes) else str(value)
     except UnicodeDecodeError:
@@ -134,12 +176,20 @@ def _open(path: Path) -> h5py.File:
     try:
         try:
             return h5py.File(path, "r")
-        except OSError:
-            # a file a crashed writer left in SWMR mode only opens as a SWMR reader
+        except OSError as exc:
+            if "consistency flags" not in str(exc):
+                raise
+            # a file being written, or left by a writer that stopped, opens only as a SWMR
+            # reader (which skips HDF5's check of a truncated file: that is why only then)
             return h5py.File(path, "r", swmr=True, libver=LIBVER)
-    except OSError as exc:
-        reason = str(exc).rsplit("(", 1)[-1].rstrip(")") if "(" in str(exc) else str(exc)
+    except H5_ERRORS as exc:
+        text = h5_reason(exc)
+        reason = text.rsplit("(", 1)[-1].rstrip(")") if "(" in text else text
         raise InputError(str(path), "", f"not a readable HDF5 file ({reason})") from None
+
+
+def _is_open_for_writing(f: h5py.File) -> bool:
+    return bool(f.swmr_mode)
 
 
 def _text_attr(value: Any) -> Any:
@@ -150,18 +200,39 @@ def _text_attr(value: Any) -> Any:
     return value
 
 
+def _shown(value: Any) -> str:
+    """An attribute's value in the user's terms: no numpy reprs, bounded length."""
+    if value is None:
+        return "nothing (the attribute is missing)"
+    if isinstance(value, np.ndarray):
+        return f"an array of {value.size} values"
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _attr(f: h5py.File, name: str, path: Path) -> Any:
+    try:
+        return _text_attr(f.attrs.get(name))
+    except H5_ERRORS as exc:
+        raise InputError(str(path), name, f"cannot be read ({h5_reason(exc)})") from None
+
+
 def _check_header(f: h5py.File, path: Path) -> None:
-    fmt = _text_attr(f.attrs.get("format"))
+    fmt = _attr(f, "format", path)
     if not isinstance(fmt, str):
         raise InputError(
-            str(path), "format", f"expected the root attribute format = {FORMAT!r}, got {fmt!r}"
+            str(path),
+            "format",
+            f"expected the root attribute format = {FORMAT!r}, got {_shown(fmt)}",
         )
     if fmt != FORMAT:
-        raise InputError(str(path), "format", f"expected {FORMAT!r}, got {fmt!r}")
-    version = _text_attr(f.attrs.get("format_version"))
+        raise InputError(str(path), "format", f"expected {FORMAT!r}, got {_shown(fmt)}")
+    version = _attr(f, "format_version", path)
     if isinstance(version, bool) or not isinstance(version, int):
         raise InputError(
-            str(path), "format_version", f"must be the integer {FORMAT_VERSION}, got {version!r}"
+            str(path),
+            "format_version",
+            f"must be the integer {FORMAT_VERSION}, got {_shown(version)}",
         )
     if version != FORMAT_VERSION:
         raise InputError(
@@ -173,9 +244,9 @@ def _check_header(f: h5py.File, path: Path) -> None:
 
 def _posture_array(grp: h5py.Group, name: str, cols: int | None, path: Path) -> np.ndarray:
     key = f"/postures/{name}"
-    if name not in grp:
+    ds = _get(grp, name, path, key)
+    if ds is None:
         raise InputError(str(path), key, "missing dataset")
-    ds = grp[name]
     if not isinstance(ds, h5py.Dataset):
         raise InputError(str(path), key, "must be a dataset, found a group")
     want_ndim = 1 if cols is None else 2
@@ -191,7 +262,10 @@ def _posture_array(grp: h5py.Group, name: str, cols: int | None, path: Path) -> 
             raise InputError(str(path), key, f"must be boolean, found {_dtype_name(ds.dtype)}")
     elif ds.dtype.kind not in "fiu":
         raise InputError(str(path), key, f"must be numbers, found {_dtype_name(ds.dtype)}")
-    return np.asarray(ds[()])
+    try:
+        return np.asarray(ds[()])
+    except H5_ERRORS as exc:
+        raise InputError(str(path), key, f"cannot be read ({h5_reason(exc)})") from None
 
 
 def _dtype_name(dtype: np.dtype) -> str:
@@ -208,9 +282,11 @@ def _read_run(path: Path) -> RunData:
     with _open(path) as f:
         _check_header(f, path)
         nominal = _geometry(f, "model/nominal", path)
-        if "postures" not in f or not isinstance(f["postures"], h5py.Group):
+        grp = _get(f, "postures", path, "/postures")
+        if grp is None:
             raise InputError(str(path), "/postures", "missing group")
-        grp = f["postures"]
+        if not isinstance(grp, h5py.Group):
+            raise InputError(str(path), "/postures", "must be a group, found a dataset")
         arrays: dict[str, np.ndarray] = {}
         n: int | None = None
         for name, (cols, _) in {**POSTURE_FIELDS, "valid": (None, "")}.items():
@@ -222,13 +298,22 @@ def _read_run(path: Path) -> RunData:
                     str(path), f"/postures/{name}", f"has {arr.shape[0]} rows, expected {n}"
                 )
             arrays[name] = arr
-        truth = _geometry(f, "sim/truth", path) if "sim/truth" in f else None
-        attrs = {k: _text_attr(v) for k, v in f.attrs.items()}
+        sim = _get(f, "sim", path, "/sim")
+        truth = None
+        if isinstance(sim, h5py.Group) and _get(sim, "truth", path, "/sim/truth") is not None:
+            truth = _geometry(f, "sim/truth", path)
+        try:
+            attrs = {k: _text_attr(v) for k, v in f.attrs.items()}
+        except H5_ERRORS as exc:
+            reason = h5_reason(exc)
+            raise InputError(str(path), "", f"attributes cannot be read ({reason})") from None
         calibrations: tuple[str, ...] = ()
-        if "calibration" in f:
-            if not isinstance(f["calibration"], h5py.Group):
-                raise InputError(str(path), "/calibration", "must be a group")
-            calibrations = tuple(sorted(f["calibration"].keys()))
+        cal = _get(f, "calibration", path, "/calibration")
+        if cal is not None:
+            if not isinstance(cal, h5py.Group):
+                raise InputError(str(path), "/calibration", "must be a group, found a dataset")
+            calibrations = tuple(sorted(cal.keys()))
+        open_for_writing = _is_open_for_writing(f)
     m = Measurements(
         arrays["joints"].astype(float),
         arrays["lvdt"].astype(float),
@@ -237,7 +322,16 @@ def _read_run(path: Path) -> RunData:
         arrays["phi"].astype(float),
         arrays["pose_cmd"].astype(float),
     )
-    return RunData(path, nominal, m, arrays["valid"].astype(bool), truth, attrs, calibrations)
+    return RunData(
+        path,
+        nominal,
+        m,
+        arrays["valid"].astype(bool),
+        truth,
+        attrs,
+        calibrations,
+        open_for_writing,
+    )
 
 
 def read_run(path: str | Path) -> RunData:
@@ -271,9 +365,10 @@ def _list_datasets(path: Path) -> list[DatasetInfo]:
 
         try:
             f.visititems(visit)
-        except (OSError, RuntimeError, KeyError) as exc:
+        except H5_ERRORS as exc:
+            where = f"/{found[-1].name}" if found else ""
             raise InputError(
-                str(path), found[-1].name if found else "", f"damaged after this point ({exc})"
+                str(path), where, f"damaged after this point ({h5_reason(exc)})"
             ) from None
     return found
 
@@ -299,7 +394,9 @@ def save_calibration(path: str | Path, summary: dict[str, Any], identified: Geom
             f = h5py.File(tmp, "r+")
         except OSError as exc:
             raise InputError(
-                str(path), "", f"cannot be extended (left open by a writer that stopped?): {exc}"
+                str(path),
+                "",
+                f"cannot be extended ({h5_reason(exc)}): left open by a writer that stopped?",
             ) from None
         with f:
             name = _append_calibration(f, summary, identified)
@@ -322,8 +419,8 @@ def _append_calibration(f: h5py.File, summary: dict[str, Any], identified: Geome
     g.create_dataset("names", data=np.array(names, dtype=h5py.string_dtype()))
     for key in ("nominal", "identified", "std"):
         values = [np.nan if params[n][key] is None else params[n][key] for n in names]
-        g.create_dataset(key, data=np.array(values, dtype=float))
-    g.create_dataset("free", data=np.array([params[n]["free"] for n in names], dtype=bool))
-    g.create_dataset("cost_history", data=np.asarray(summary["cost_history"], dtype=float))
+        _checked_dataset(g, key, np.array(values, dtype=float))
+    _checked_dataset(g, "free", np.array([params[n]["free"] for n in names], dtype=bool))
+    _checked_dataset(g, "cost_history", np.asarray(summary["cost_history"], dtype=float))
     top.attrs["latest"] = name
     return name
