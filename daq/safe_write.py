@@ -7,7 +7,9 @@ Rules, checked before any work is done (`check_outputs`), so that a refused outp
 - an output is never one of the command's inputs, and no two outputs are the same file;
 - an existing output is not replaced without `--force`, except where the command declares that it
   may replace a previous output of its own kind (`Output.replaces`), recognised by its content;
-- the parent directory exists and the file name fits the file system.
+- the parent directory exists and the file name fits the file system; a name that ends in `/`,
+  is empty, or holds a control character (a newline would forge lines in every listing) is
+  refused.
 
 Writing (`atomic_output`, `write_text`, `write_bytes`): to a temporary file in the same directory,
 fsynced, renamed over the target, and the directory fsynced, so that a crash at any point leaves
@@ -26,6 +28,7 @@ import dataclasses
 import os
 import secrets
 import stat
+import unicodedata
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
@@ -48,7 +51,7 @@ class Output:
     `--force`.
     """
 
-    path: Path
+    path: str | Path
     option: str
     replaces: Callable[[Path], bool] | None = None
 
@@ -73,12 +76,20 @@ def _name_max(directory: Path) -> int:
 
 def check_output(out: Output, inputs: Iterable[Path] = (), *, force: bool = False) -> Path:
     """Check one output against the rules above; returns the path that will be written."""
-    path = Path(out.path)
+    raw = os.fspath(out.path)
+    path = Path(raw)
     name = str(path)
+    if not raw:
+        raise OutputError("''", out.option, "empty file name")
+    bad = [c for c in path.name if unicodedata.category(c) in ("Cc", "Zl", "Zp")]
+    if bad:
+        raise OutputError(
+            name, out.option, f"file name has a control character ({bad[0]!r}), refused"
+        )
+    if raw.endswith(os.sep) or not path.name or path.name in (".", ".."):
+        raise OutputError(name, out.option, "names a directory, expected a file name")
     target = _resolved(path)
     parent = target.parent
-    if not path.name or path.name in (".", ".."):
-        raise OutputError(name, out.option, "names a directory, expected a file name")
     if len(target.name.encode("utf-8", "surrogateescape")) > _name_max(parent):
         raise OutputError(name, out.option, f"file name longer than {_name_max(parent)} bytes")
     if not parent.is_dir():
@@ -118,6 +129,22 @@ def check_outputs(
                 )
         seen.append((target, out))
     return [t for t, _ in seen]
+
+
+def check_in_place(path: str | Path, option: str) -> Path:
+    """Check that an input may be rewritten in place (`--save`): a regular file in a directory
+    where its replacement can be written beside it. Returns the path that will be replaced."""
+    path = Path(path)
+    target = _resolved(path)
+    try:
+        st = target.stat()
+    except OSError as exc:
+        raise OutputError(str(path), option, f"cannot check: {exc.strerror or exc}") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise OutputError(str(path), option, f"is {file_kind(st.st_mode)}, cannot be rewritten")
+    if not os.access(target.parent, os.W_OK | os.X_OK):
+        raise OutputError(str(path), option, f"directory {target.parent} is not writable")
+    return target
 
 
 def _fsync_path(path: Path, directory: bool = False) -> None:

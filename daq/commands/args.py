@@ -53,3 +53,10 @@ def seconds(text: str) -> float:
     if not (math.isfinite(value) and 0.0 < value <= 3600.0):
         raise argparse.ArgumentTypeError(f"must lie in (0, 3600] seconds, got {text}")
     return value
+
+
+def path(text: str) -> str:
+    """A file name: not empty (an empty name would mean the current directory)."""
+    if not text:
+        raise argparse.ArgumentTypeError("expected a file name, got an empty string")
+    return text

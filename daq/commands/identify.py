@@ -10,24 +10,32 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 from pathlib import Path
 from typing import Any
 
 from daq.commands import args as types
+
+log = logging.getLogger("daq")
 
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
     s = sub.add_parser(
         "identify", parents=[common], help="identify the geometric parameters from a run file"
     )
-    s.add_argument("run", metavar="RUN.h5")
+    s.add_argument("run", type=types.path, metavar="RUN.h5")
     s.add_argument(
         "--model",
+        type=types.path,
         metavar="NOMINAL.toml",
         help="nominal geometry (default: the run's /model/nominal)",
     )
-    s.add_argument("--out-model", metavar="OUT.toml", help="write the identified geometry")
-    s.add_argument("--json", metavar="OUT.json", help="write the summary as JSON (SI units)")
+    s.add_argument(
+        "--out-model", type=types.path, metavar="OUT.toml", help="write the identified geometry"
+    )
+    s.add_argument(
+        "--json", type=types.path, metavar="OUT.json", help="write the summary as JSON (SI units)"
+    )
     s.add_argument(
         "--holdout", type=types.fraction, default=0.0, metavar="F", help="fraction held out"
     )
@@ -78,20 +86,18 @@ def is_identify_summary(path: Path) -> bool:
 def run(args: argparse.Namespace) -> int:
     from calib import Geometry, IdentificationError, IdentifyOptions, InputError
     from calib.parameters import match_names
-    from daq.console import make_console
+    from daq.console import make_console, shown
     from daq.identification_report import run_identification
     from daq.runfile import read_run, save_calibration
-    from daq.safe_write import Output, check_outputs, write_text
+    from daq.safe_write import Output, check_in_place, check_outputs, write_text
     from daq.tables import print_report
 
     run_path = Path(args.run)
     inputs = [run_path] + ([Path(args.model)] if args.model else [])
     check_outputs(
         [
-            Output(Path(args.out_model), "--out-model", is_geometry_file)
-            if args.out_model
-            else None,
-            Output(Path(args.json), "--json", is_identify_summary) if args.json else None,
+            Output(args.out_model, "--out-model", is_geometry_file) if args.out_model else None,
+            Output(args.json, "--json", is_identify_summary) if args.json else None,
         ],
         inputs=inputs,
         force=args.force,
@@ -99,8 +105,18 @@ def run(args: argparse.Namespace) -> int:
     fixed = tuple(p.strip() for p in (args.fix or "").split(",") if p.strip())
     match_names(fixed)  # unknown patterns are bad input, before any work
     data = read_run(run_path)
+    if args.save:
+        check_in_place(run_path, "--save")
+    if args.save and data.open_for_writing:
+        raise InputError(
+            str(run_path),
+            "--save",
+            "the file is still open for writing (or its writer stopped without closing it); "
+            "it can be read but not extended",
+        )
     nominal = Geometry.load(args.model) if args.model else None
     options = IdentifyOptions(method=args.method, fixed=fixed, loss=args.loss)
+    log.info("identifying from %s (%d postures)", shown(run_path), len(data.measurements))
     try:
         report = run_identification(
             data, nominal, holdout=args.holdout, seed=args.seed, options=options
@@ -108,19 +124,20 @@ def run(args: argparse.Namespace) -> int:
     except IdentificationError as exc:
         raise InputError(str(run_path), "/postures", str(exc)) from None
     summary = report.summary()
-    # files first: a reader that closes the pipe early must not cost the user the results
-    if args.out_model:
-        write_text(Path(args.out_model), report.result.identified.dumps())
-    if args.json:
-        write_text(Path(args.json), json.dumps(summary, indent=1))
+    # the run file first (the write most likely to be refused late), then the other files, then
+    # the tables: a reader that closes the pipe early must not cost the user the results
     saved = save_calibration(run_path, summary, report.result.identified) if args.save else None
+    if args.out_model:
+        write_text(args.out_model, report.result.identified.dumps())
+    if args.json:
+        write_text(args.json, json.dumps(summary, indent=1))
     console = make_console(132)
     if not args.quiet:
         print_report(report, console, parameters=not args.no_parameters)
     if args.out_model:
-        console.print(f"identified geometry written to {args.out_model}")
+        console.print(f"identified geometry written to {shown(args.out_model)}")
     if args.json:
-        console.print(f"summary written to {args.json}")
+        console.print(f"summary written to {shown(args.json)}")
     if saved:
-        console.print(f"results saved in {args.run}:/calibration/{saved}")
+        console.print(f"results saved in {shown(args.run)}:/calibration/{saved}")
     return 0

@@ -16,8 +16,10 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     s = sub.add_parser(
         "synth", parents=[common], help="write a synthetic campaign of the simulated rig (no I/O)"
     )
-    s.add_argument("out", metavar="OUT.h5")
-    s.add_argument("--model", required=True, metavar="GEOMETRY.toml", help="nominal geometry")
+    s.add_argument("out", type=types.path, metavar="OUT.h5")
+    s.add_argument(
+        "--model", type=types.path, required=True, metavar="GEOMETRY.toml", help="nominal geometry"
+    )
     s.add_argument(
         "--postures",
         type=types.postures,
@@ -38,13 +40,16 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from calib import Geometry
+    from daq.console import shown
     from daq.safe_write import Output, check_outputs
     from daq.simulated import synthesize_run
 
-    out = Path(args.out)
-    check_outputs([Output(out, "OUT")], inputs=[Path(args.model)], force=args.force)
+    check_outputs([Output(args.out, "OUT")], inputs=[Path(args.model)], force=args.force)
     nominal = Geometry.load(args.model)
-    info = synthesize_run(out, nominal, args.postures, args.seed, errors=args.errors)
-    log.info("wrote %s: %d postures, %d valid", out, info["n_postures"], info["n_valid"])
-    print(f"{out}: {info['n_postures']} postures, {info['n_valid']} valid, seed {args.seed}")
+    log.info("synthesizing %d postures into %s", args.postures, shown(args.out))
+    info = synthesize_run(args.out, nominal, args.postures, args.seed, errors=args.errors)
+    print(
+        f"{shown(args.out)}: {info['n_postures']} postures, {info['n_valid']} valid, "
+        f"seed {args.seed}"
+    )
     return 0
