@@ -3,17 +3,21 @@
 
 The endpoints file is refused when it exists and names a live server (a second server would
 take the first one's place), and when it exists and is anything else than a stale endpoints
-file of a server that has gone, unless `--force`. It is removed on exit only if it is still the
-one this server wrote.
+file of a server that has gone, unless `--force`; it is never one of the inputs (the rig file,
+its geometry file). The pty is published as a symlink `FILE.lvdt.pty` beside it, which may only
+replace a symlink into /dev/pts (a previous server's), or with `--force` a regular file that is
+not an input. Both are removed on exit only if they are still the ones this server made. SIGINT
+and SIGTERM end the server with exit status 130.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 from pathlib import Path
 from typing import Any
+
+from daq.commands import args as types
 
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
@@ -22,9 +26,13 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     s = simsub.add_parser(
         "serve", parents=[common], help="run the simulated rig behind a socketcand hub and a pty"
     )
-    s.add_argument("rig", metavar="RIG.toml")
+    s.add_argument("rig", type=types.path, metavar="RIG.toml")
     s.add_argument(
-        "--endpoints", required=True, metavar="FILE.json", help="where to publish the endpoints"
+        "--endpoints",
+        type=types.path,
+        required=True,
+        metavar="FILE.json",
+        help="where to publish the endpoints",
     )
     s.add_argument("--force", action="store_true", help="replace FILE.json whatever it holds")
     s.set_defaults(func=run)
@@ -33,11 +41,11 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
 def endpoints_owner(path: Path) -> int | None:
     """The pid named by an endpoints file, or None if `path` is not one."""
     from calib import InputError
-    from calib.files import read_text
+    from calib.files import load_json
 
     try:
-        doc = json.loads(read_text(path, limit=65536))
-    except (InputError, ValueError):
+        doc = load_json(path, limit=65536)
+    except InputError:
         return None
     if not (isinstance(doc, dict) and {"can", "serial", "pid"} <= doc.keys()):
         return None
@@ -61,25 +69,61 @@ def is_stale_endpoints(path: Path) -> bool:
     return pid is not None and not _alive(pid)
 
 
+def pty_link_path(endpoints: Path) -> Path:
+    """Where the server publishes its pty: beside the endpoints file (see `daq.simulated.serve`)."""
+    return endpoints.with_name(endpoints.stem + ".lvdt.pty")
+
+
+def check_pty_link(link: Path, inputs: list[Path], *, force: bool) -> None:
+    """Refuse a pty link path that holds anything the server may not replace."""
+    import stat
+
+    from calib.files import file_kind
+    from daq.safe_write import OutputError
+
+    option = "--endpoints (its pty link)"
+    try:
+        st = link.lstat()
+    except FileNotFoundError:
+        return
+    except OSError as exc:
+        raise OutputError(str(link), option, f"cannot check: {exc.strerror or exc}") from None
+    if stat.S_ISLNK(st.st_mode) and os.readlink(link).startswith("/dev/pts/"):
+        return  # a previous server's link
+    if stat.S_ISREG(st.st_mode) and force:
+        for src in inputs:
+            if src.exists() and os.path.samefile(src, link):
+                raise OutputError(str(link), option, "is one of this command's inputs")
+        return
+    what = "a symlink" if stat.S_ISLNK(st.st_mode) else file_kind(st.st_mode)
+    hint = "; use --force to replace it" if stat.S_ISREG(st.st_mode) else ", refused"
+    raise OutputError(str(link), option, f"exists and is {what}{hint}")
+
+
 def run(args: argparse.Namespace) -> int:
     import asyncio
     import contextlib
     import signal
 
     from calib import InputError
+    from daq.boundary import Terminated
     from daq.rigfile import load_rig
     from daq.safe_write import Output, check_outputs
     from daq.simulated import serve
 
     out = Path(args.endpoints)
-    pid = endpoints_owner(out) if out.is_file() else None
+    pid = endpoints_owner(out)
     if pid is not None and _alive(pid) and pid != os.getpid():
         raise InputError(
             str(out), "--endpoints", f"is in use by a running daq sim serve (pid {pid})"
         )
     rig_path = Path(args.rig)
-    check_outputs([Output(out, "--endpoints", is_stale_endpoints)], [rig_path], force=args.force)
     rig = load_rig(rig_path)
+    inputs = [rig_path, (rig_path.parent / rig.spec.geometry).resolve()]
+    check_outputs(
+        [Output(args.endpoints, "--endpoints", is_stale_endpoints)], inputs, force=args.force
+    )
+    check_pty_link(pty_link_path(out), inputs, force=args.force)
     got: list[int] = []
 
     async def main() -> None:
@@ -92,4 +136,8 @@ def run(args: argparse.Namespace) -> int:
 
     with contextlib.suppress(asyncio.CancelledError):
         asyncio.run(main())
-    return 130 if got else 0
+    if got and got[0] == signal.SIGTERM:
+        raise Terminated()
+    if got:
+        raise KeyboardInterrupt()
+    return 0
