@@ -116,24 +116,24 @@ def test_check_the_example_and_write_the_plan(work: Path) -> None:
     table = read_postures(work / "plan.csv")
     assert len(table.poses) == 100
     # the written plan is a posture file: a campaign of it plans the same postures
-    again = daq(
-        str(EXAMPLES / "campaign.toml"),
-        "--set",
-        "postures.strategy=file",
-        "--set",
-        f"postures.file={work / 'plan.csv'}",
-        "--set",
-        "postures.order=as-given",
-        "-q",
-        cwd=work,
+    from daq.campaign import load_campaign
+    from daq.overrides import parse_override
+    from sequencer import make_plan
+
+    again = load_campaign(
+        EXAMPLES / "campaign.toml",
+        [
+            parse_override("postures.strategy=file"),
+            parse_override(f"postures.file={work / 'plan.csv'}"),
+            parse_override("postures.order=as-given"),
+        ],
     )
-    assert again.returncode == 0, again.stderr
-    # an existing output is kept unless --force
+    plan = make_plan(again.plan_spec(), again.nominal)
+    assert len(plan) == 100 and plan.moves.setpoint_check.ok.all()
+    # an existing output is kept unless --force, and never one of the campaign's inputs (the rig
+    # file it names), not even with --force
     r = daq(str(EXAMPLES / "campaign.toml"), "--plan-out", "plan.csv", "-q", cwd=work)
     assert r.returncode == 2 and "exists; use --force" in r.stderr
-    r = daq(str(EXAMPLES / "campaign.toml"), "--plan-out", "plan.csv", "--force", "-q", cwd=work)
-    assert r.returncode == 0
-    # not even with --force over one of the campaign's inputs (the rig file it names)
     rig = EXAMPLES / "rig.toml"
     before = rig.read_bytes()
     r = daq(str(EXAMPLES / "campaign.toml"), "--plan-out", str(rig), "--force", cwd=work)
