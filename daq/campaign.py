@@ -32,7 +32,16 @@ from daq.overrides import Override, apply_overrides, blame
 from daq.posture_file import PostureFile, read_postures
 from daq.rigfile import Rig, rig_from_dict
 from daq.schema import Strict, input_error
-from sequencer import Adapt, Limits, ModelError, Motion, PlanSpec, PostureRequest, Timing
+from sequencer import (
+    Adapt,
+    Limits,
+    ModelError,
+    Motion,
+    PlanError,
+    PlanSpec,
+    PostureRequest,
+    Timing,
+)
 
 MAX_SEED = 2**63 - 1
 MAX_POSTURES = 100_000
@@ -256,6 +265,15 @@ class Campaign:
         head = [f"# resolved from {self.path}"]
         head += [f"# --set {ov.text}" for ov in self.overrides]
         return "\n".join(head) + "\n" + tomli_w.dumps(_dump(self.spec))
+
+    def plan_error(self, exc: PlanError) -> InputError:
+        """The one line that tells a `PlanError` of this campaign's plan: a posture file's row by
+        its file, row and line; anything else by the campaign file and the key."""
+        pf = self.postures_file
+        if exc.row is not None and pf is not None:
+            message = exc.message.split(": ", 1)[1] if ": " in exc.message else exc.message
+            return InputError(str(pf.path), pf.where(exc.row), message)
+        return InputError(str(self.path), exc.key, exc.message)
 
     @property
     def acquire_duration(self) -> float:

@@ -32,7 +32,6 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from calib import InputError
     from daq.campaign import load_campaign
     from daq.console import make_console
     from daq.overrides import parse_override
@@ -50,12 +49,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         summary = check_campaign(campaign)
     except PlanError as exc:
-        if exc.row is not None and campaign.postures_file is not None:
-            pf = campaign.postures_file
-            raise InputError(
-                str(pf.path), pf.where(exc.row), exc.message.split(": ", 1)[1]
-            ) from None
-        raise InputError(str(path), exc.key, exc.message) from None
+        raise campaign.plan_error(exc) from None
     if out is not None:
         write_text(out, plan_table(summary))
     console = make_console(100)
