@@ -42,6 +42,18 @@ def synthesize_run(
     return {"n_postures": n_postures, "n_valid": int(np.sum(camp.valid)), "seed": seed}
 
 
+def truth_text(rig: Any) -> str | None:
+    """The true geometry TOML of a simulated rig (None for hardware): what its simulator builds
+    from the rig file's seed and error preset, for the run file's `/sim/truth`."""
+    if rig.spec.backend == "hardware":
+        return None
+    from sim_devices import ErrorModel, true_geometry
+
+    s = rig.spec.sim
+    model = ErrorModel() if s.errors == "table1" else ErrorModel.none()
+    return true_geometry(rig.nominal, model, np.random.default_rng(s.seed)).dumps()
+
+
 # -- the simulated rig behind a rig file --------------------------------------------------------
 
 

@@ -3,11 +3,12 @@ sets `func`, the function that runs it inside the error boundary and returns the
 
 # the order of `daq --help`
 COMMANDS = (
+    "run",
+    "check",
     "synth",
     "identify",
     "inspect",
     "probe",
     "sim_serve",
-    "check",
     # further commands register here
 )

@@ -1,0 +1,267 @@
+"""A campaign from its plan to its run file: connect, lay out the recorder, execute, close.
+
+`execute` is the one coroutine `daq run` (new or resumed) calls. It connects to the rig of the
+resolved campaign (the backend chosen there alone), records the plan, the campaign and the rig
+as text, then lets the runtime measure every posture not yet in the file, and finally drives the
+robot home when the plan returns there. Whatever stops it (SIGINT, SIGTERM, a fault whose policy
+aborts), the recorder is closed at a posture boundary and the rig is disconnected, so the file is
+complete up to the last posture and resumable.
+
+The plan is stored as growable tables (`/plan/postures`, `/plan/setpoints`) rather than fixed
+datasets, because SWMR allows no new dataset once writing has begun. Not handled here: the
+identification at the end (the command does it on the closed file), progress display.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from calib import InputError
+from daq import __version__
+from daq.campaign import Campaign
+from daq.fault_policy import FaultPolicy, Rule
+from daq.recorder import Column, Layout, Recorder, can_columns, event_columns, serial_columns
+from daq.runtime import (
+    POSTURE_COLUMNS,
+    CampaignRuntime,
+    Guard,
+    Move,
+    Progress,
+    RuntimeOptions,
+    Settle,
+    roles_from_drivers,
+)
+from sequencer.plan import Plan
+
+log = logging.getLogger(__name__)
+
+PLAN_POSTURE_COLUMNS = [
+    Column("stage", "S8"),
+    Column("source", "i8"),
+    Column("pose", "f8", (6,), "m,m,m,rad,rad,rad"),
+    Column("sliders", "f8", (6,), "m"),
+]
+PLAN_SETPOINT_COLUMNS = [
+    Column("move", "i8"),
+    Column("t", "f8", (), "s"),
+    Column("sliders", "f8", (6,), "m"),
+]
+TRAJECTORY_COLUMNS = [
+    Column("t_clock", "f8", (), "s"),
+    Column("t_host", "f8", (), "s"),
+    Column("move", "i8"),
+    Column("sliders", "f8", (6,), "m"),
+]
+
+
+def moves_of(plan: Plan) -> list[Move]:
+    """The runtime's moves: move k ends at posture k; a last move returns home if planned."""
+    mv = plan.moves
+    out = []
+    for k in range(len(mv)):
+        a, b = int(mv.setpoint_offsets[k]), int(mv.setpoint_offsets[k + 1])
+        pose = plan.poses[k] if k < len(plan) else mv.end[k]
+        out.append(Move(k, np.asarray(pose), mv.setpoint_time[a:b], mv.setpoint_sliders[a:b]))
+    return out
+
+
+def plan_rows(plan: Plan) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """The plan as rows of `/plan/postures` and `/plan/setpoints`."""
+    postures = [
+        {"stage": plan.stage, "source": int(s), "pose": p, "sliders": q}
+        for p, q, s in zip(plan.poses, plan.sliders, plan.source, strict=True)
+    ]
+    move = plan.moves.move_of_setpoint()
+    setpoints = [
+        {"move": int(m), "t": float(t), "sliders": q}
+        for m, t, q in zip(move, plan.moves.setpoint_time, plan.moves.setpoint_sliders, strict=True)
+    ]
+    return postures, setpoints
+
+
+def runtime_options(campaign: Campaign) -> RuntimeOptions:
+    """The runtime's options from the resolved campaign."""
+    s = campaign.spec
+    tol = s.settle.tolerance
+    tolerances = {f"slider{i}": tol.sliders for i in range(1, 7)}
+    tolerances.update(lvdt=tol.lvdt, alpha=tol.alpha, beta=tol.beta, phi=tol.phi)
+    rules = {kind: Rule(r.action, r.retries, r.then) for kind, r in s.faults.rules().items()}
+    policy = FaultPolicy(rules=rules, pause_timeout_s=s.faults.pause_timeout)
+    g = campaign.nominal
+    w = s.workspace
+    guard = Guard(
+        lvdt_limit=g.lvdt_range - 0.25 * w.lvdt_margin,
+        tilt_limit=math.radians(w.tilt_limit_deg + 2.0),
+    )
+    assert s.acquire.duration is not None
+    return RuntimeOptions(
+        settle=Settle(
+            mode=s.settle.mode,
+            window_s=s.settle.window,
+            tolerances=tolerances,
+            timeout_s=s.settle.timeout,
+            delay_s=s.settle.delay,
+        ),
+        acquire_s=s.acquire.duration,
+        policy=policy,
+        guard=guard,
+    )
+
+
+def rig_text(campaign: Campaign) -> str:
+    """The campaign's rig as a rig file (TOML), as it was validated."""
+    import tomli_w
+
+    return tomli_w.dumps(campaign.rig.spec.model_dump(mode="python", exclude_none=True))
+
+
+def layout(campaign: Campaign, transports: dict[str, str], truth: str | None) -> Layout:
+    """The run file's layout for this campaign (`transports`: name -> "can" or "serial")."""
+    strings = {
+        "model/nominal": campaign.nominal.dumps(),
+        "campaign": campaign.text(),
+        "rig": rig_text(campaign),
+    }
+    if truth is not None:
+        strings["sim/truth"] = truth
+    tables: dict[str, list[Column]] = {
+        "events": event_columns(),
+        "trajectory": TRAJECTORY_COLUMNS,
+        "plan/postures": PLAN_POSTURE_COLUMNS,
+        "plan/setpoints": PLAN_SETPOINT_COLUMNS,
+    }
+    for name, kind in transports.items():
+        tables[f"raw/{kind}/{name}"] = can_columns() if kind == "can" else serial_columns()
+    attrs = {
+        "source": "daq run",
+        "software": f"hexdaq {__version__}",
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "campaign_name": campaign.spec.campaign.name,
+        "campaign_path": str(campaign.path.resolve()),
+        "backend": campaign.rig.spec.backend,
+        "planned": 0,
+        "state": "running",
+        "clock_ratio": math.nan,
+    }
+    return Layout(strings=strings, posture_columns=POSTURE_COLUMNS, tables=tables, attrs=attrs)
+
+
+@dataclasses.dataclass
+class Outcome:
+    """What `execute` did: postures in the file, how many valid, the final progress."""
+
+    path: Path
+    planned: int
+    progress: Progress
+    clock_s: float
+    wall_s: float
+
+
+async def execute(
+    campaign: Campaign,
+    plan: Plan,
+    out: Path,
+    *,
+    resume: bool = False,
+    on_progress: Callable[[Progress], None] | None = None,
+) -> Outcome:
+    """Measure the plan's postures not yet in `out` (all of them for a new run)."""
+    from daq.rig_runtime import connect
+    from daq.simulated import truth_text
+
+    conn = await connect(campaign.rig)
+    rec: Recorder | None = None
+    runtime: CampaignRuntime | None = None
+    wall0, clock0 = time.monotonic(), conn.clock.now()
+    try:
+        kinds = {n: d.driver for n, d in campaign.rig.spec.devices.items()}
+        roles = roles_from_drivers(conn.drivers, kinds)
+        transports = {n: t.kind for n, t in campaign.rig.spec.transports.items()}
+        lay = layout(campaign, transports, truth_text(campaign.rig))
+        if resume:
+            rec = Recorder.reopen(out, lay)
+        else:
+            rec = Recorder.create(out, lay)
+            posture_rows, setpoint_rows = plan_rows(plan)
+            for row in posture_rows:
+                rec.add("plan/postures", row)
+            for row in setpoint_rows:
+                rec.add("plan/setpoints", row)
+            rec.set_attr("planned", len(plan))
+        done = rec.n_postures
+        runtime = CampaignRuntime(
+            conn, roles, rec, runtime_options(campaign), on_progress=on_progress
+        )
+        runtime.progress.done = done
+        await runtime.start()
+        if resume:
+            runtime.event("resume", "runtime", f"continuing at posture {done + 1}")
+        moves = moves_of(plan)
+        if done < len(plan):
+            # a resumed run first travels straight to where the remaining postures begin
+            if resume and done > 0:
+                await runtime.travel(_direct(runtime, moves[done]))
+            await runtime.run(moves[done : len(plan)])
+        for home in moves[len(plan) :]:
+            await runtime.travel(home)
+        rec.set_attr("state", "complete")
+        return Outcome(
+            out, len(plan), runtime.progress, conn.clock.now() - clock0, time.monotonic() - wall0
+        )
+    except BaseException:
+        if rec is not None:
+            _set(rec, "state", "stopped")
+        raise
+    finally:
+        if runtime is not None:
+            await runtime.stop()
+        if rec is not None:
+            wall = time.monotonic() - wall0
+            clock = conn.clock.now() - clock0
+            _set(rec, "clock_ratio", clock / wall if wall > 0 else math.nan)
+            rec.close()
+        await conn.close()
+
+
+def _set(rec: Recorder, key: str, value: Any) -> None:
+    try:
+        rec.set_attr(key, value)
+    except Exception:  # a closing file must still be closed; the attribute is informative
+        log.warning("could not set %s on the run file", key)
+
+
+def _direct(runtime: CampaignRuntime, move: Move) -> Move:
+    """A move from where the sliders are to the start of `move`'s last setpoint, for a resumed
+    run: one setpoint at the end; the servo controllers limit its speed and acceleration."""
+    return Move(move.index, move.pose_cmd, np.array([0.0]), move.sliders[-1:])
+
+
+def recorded_plan(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The plan a run file recorded: poses (N, 6), setpoint move indices and sliders."""
+    with h5py.File(path, "r", swmr=True, libver=("v110", "v114")) as f:
+        try:
+            return (
+                f["plan/postures/pose"][()],
+                f["plan/setpoints/move"][()],
+                f["plan/setpoints/sliders"][()],
+            )
+        except KeyError as exc:
+            raise InputError(str(path), "/plan", f"missing ({exc})") from None
+
+
+def recorded_text(path: Path, key: str) -> str:
+    """A scalar string a run file recorded (`campaign`, `rig`)."""
+    with h5py.File(path, "r", swmr=True, libver=("v110", "v114")) as f:
+        if key not in f or f[key].shape != ():
+            raise InputError(str(path), "/" + key, "missing: not a run file of daq run")
+        value = f[key][()]
+    return value.decode("utf-8") if isinstance(value, bytes) else str(value)

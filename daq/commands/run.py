@@ -1,0 +1,218 @@
+"""`daq run CAMPAIGN.toml [--out RUN.h5] [--no-identify] [--set KEY=VALUE ...]` and
+`daq run --resume RUN.h5 [--no-identify]`: a whole calibration campaign.
+
+The campaign is validated and planned before anything is connected (bad input: exit 2, nothing
+created). The run file is never an existing file (`--force` replaces it; `--resume` continues
+one). SIGINT or SIGTERM stops the motion, closes the file at a posture boundary and exits 130; a
+fault whose policy aborts exits 3; in both cases the run can be resumed. After the last posture
+the identifier runs on the valid postures with the campaign's `[identify]` options; its results
+go under `/calibration/` all or nothing, and Table I is printed as by `daq identify`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import logging
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger("daq")
+
+
+def register(sub: Any, common: argparse.ArgumentParser) -> None:
+    s = sub.add_parser("run", parents=[common], help="run a calibration campaign end to end")
+    s.add_argument("campaign", nargs="?", metavar="CAMPAIGN.toml")
+    s.add_argument("--out", metavar="RUN.h5", help="the run file (default: campaign.output)")
+    s.add_argument("--resume", metavar="RUN.h5", help="continue a run that was stopped")
+    s.add_argument("--no-identify", action="store_true", help="skip the identification at the end")
+    s.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a campaign key (repeatable), e.g. postures.count=20",
+    )
+    s.add_argument("--force", action="store_true", help="replace RUN.h5 if it exists")
+    s.set_defaults(func=run)
+
+
+def _plan(campaign: Any) -> Any:
+    from calib import InputError
+    from sequencer import PlanError
+    from sequencer.plan import make_plan
+
+    try:
+        plan = make_plan(campaign.plan_spec(), campaign.nominal)
+    except PlanError as exc:
+        raise InputError(str(campaign.path), exc.key, exc.message) from None
+    if plan.stage != "all":
+        raise InputError(
+            str(campaign.path),
+            "postures.adapt",
+            "adaptive campaigns are planned by daq check but not yet run by daq run; "
+            "set postures.adapt.enabled = false",
+        )
+    return plan
+
+
+def _resumed(path: Path) -> tuple[Any, Any]:
+    """The campaign and plan of a run file to resume; refuses what cannot be resumed."""
+    import numpy as np
+
+    from calib import InputError
+    from daq.campaign import loads_campaign
+    from daq.campaign_run import plan_rows, recorded_plan, recorded_text
+    from daq.runfile import read_run
+
+    run = read_run(path)
+    if run.attrs.get("source") != "daq run":
+        raise InputError(str(path), "source", "is not a run of daq run; nothing to resume")
+    text = recorded_text(path, "campaign")
+    campaign = loads_campaign(text, run.attrs.get("campaign_path", str(path)))
+    plan = _plan(campaign)
+    poses, moves, sliders = recorded_plan(path)
+    rows, setpoints = plan_rows(plan)
+    same = (
+        poses.shape == (len(rows), 6)
+        and np.array_equal(poses, np.array([r["pose"] for r in rows]))
+        and np.array_equal(moves, np.array([s["move"] for s in setpoints]))
+        and np.array_equal(sliders, np.array([s["sliders"] for s in setpoints]))
+    )
+    if not same:
+        raise InputError(
+            str(path), "/plan", "the campaign it records no longer gives the same plan"
+        )
+    if len(run.measurements) >= len(plan):
+        raise InputError(
+            str(path), "/postures", f"the run is finished ({len(plan)} of {len(plan)} postures)"
+        )
+    return campaign, plan
+
+
+def run(args: argparse.Namespace) -> int:
+    from calib import InputError
+    from daq.boundary import Terminated
+    from daq.campaign import load_campaign
+    from daq.campaign_run import execute
+    from daq.overrides import parse_override
+    from daq.safe_write import Output, check_outputs
+
+    if args.resume:
+        if args.campaign or args.overrides or args.out:
+            raise InputError(
+                "daq run",
+                "--resume",
+                "continues a run as recorded: give no campaign, --set or --out",
+            )
+        out = Path(args.resume)
+        campaign, plan = _resumed(out)
+    else:
+        if not args.campaign:
+            raise InputError("daq run", "", "give a campaign file, or --resume RUN.h5")
+        path = Path(args.campaign)
+        overrides = [parse_override(text) for text in args.overrides]
+        campaign = load_campaign(path, overrides)
+        out = Path(args.out) if args.out else Path(campaign.spec.campaign.output)
+        check_outputs([Output(out, "--out")], inputs=list(campaign.inputs), force=args.force)
+        plan = _plan(campaign)
+
+    display = _Display(len(plan), quiet=args.quiet)
+    stop_signal: list[int] = []
+
+    async def main() -> Any:
+        loop = asyncio.get_running_loop()
+        task = asyncio.current_task()
+        assert task is not None
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, lambda s=sig: (stop_signal.append(s), task.cancel()))
+        return await execute(campaign, plan, out, resume=bool(args.resume), on_progress=display)
+
+    try:
+        with display:
+            outcome = asyncio.run(main())
+    except asyncio.CancelledError:
+        if stop_signal and stop_signal[0] == signal.SIGTERM:
+            raise Terminated() from None
+        raise KeyboardInterrupt() from None
+    p = outcome.progress
+    print(
+        f"{out}: {p.done} of {outcome.planned} postures, {p.valid} valid, {p.retried} retried"
+        + (f", faults {dict(p.faults)}" if p.faults else "")
+        + f"; {outcome.clock_s:.1f} s of rig time in {outcome.wall_s:.1f} s"
+    )
+    if campaign.spec.identify.enabled and not args.no_identify:
+        _identify(out, campaign, quiet=args.quiet)
+    return 0
+
+
+def _identify(out: Path, campaign: Any, *, quiet: bool) -> None:
+    from calib import IdentificationError, IdentifyOptions, InputError
+    from daq.console import make_console
+    from daq.identification_report import run_identification
+    from daq.runfile import read_run, save_calibration
+    from daq.tables import print_report
+
+    s = campaign.spec.identify
+    data = read_run(out)
+    options = IdentifyOptions(method=s.method, fixed=tuple(s.fix), loss=s.loss)
+    try:
+        report = run_identification(
+            data, None, holdout=s.holdout, seed=campaign.spec.campaign.seed, options=options
+        )
+    except IdentificationError as exc:
+        raise InputError(str(out), "/postures", f"identification: {exc}") from None
+    name = save_calibration(out, report.summary(), report.result.identified)
+    console = make_console(132)
+    if not quiet:
+        print_report(report, console, parameters=False)
+    console.print(f"results saved in {out}:/calibration/{name}")
+
+
+class _Display:
+    """Progress: a rich bar on a terminal, one line per posture otherwise, nothing with -q."""
+
+    def __init__(self, total: int, *, quiet: bool) -> None:
+        self.total, self.quiet = total, quiet
+        self.bar: Any = None
+        self.task: Any = None
+
+    def __enter__(self) -> _Display:
+        if not self.quiet and sys.stderr.isatty():
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeRemainingColumn,
+            )
+
+            self.bar = Progress(
+                TextColumn("posture"),
+                MofNCompleteColumn(),
+                BarColumn(),
+                TimeRemainingColumn(),
+                TextColumn("{task.fields[status]}"),
+                transient=False,
+            )
+            self.bar.start()
+            self.task = self.bar.add_task("run", total=self.total, status="")
+        return self
+
+    def __call__(self, p: Any) -> None:
+        status = f"valid {p.valid}, retried {p.retried}" + (
+            f", faults {dict(p.faults)}" if p.faults else ""
+        )
+        if self.bar is not None:
+            self.bar.update(self.task, completed=p.done, status=status)
+        elif not self.quiet:
+            print(f"posture {p.done} of {self.total}: {status}", file=sys.stderr, flush=True)
+
+    def __exit__(self, *exc: object) -> None:
+        if self.bar is not None:
+            with contextlib.suppress(Exception):
+                self.bar.stop()

@@ -1,0 +1,504 @@
+"""The campaign runtime: posture by posture, move, wait, settle, acquire, judge, record.
+
+For each planned posture:
+
+1. stream the move's setpoints to the servo axes at their planned clock times, while a live
+   guard watches the LVDT and the inclinometer: near either end of the LVDT or near a tilt limit
+   it stops the motion where it is (the axes are commanded to their measured positions) and the
+   posture is handled by the fault policy as a `GuardStop`;
+2. wait until every axis reports in position (a timeout is an `InPositionTimeout`);
+3. settle: `window` (every channel named in the tolerances is stable within its tolerance over a
+   trailing window; a timeout is a `SettleTimeout`) or `delay`;
+4. acquire every channel for the acquisition window: mean, standard deviation, count, min, max;
+5. judge: a health event of any driver inside the settle-and-acquire window, or an invalid
+   reading of a measured channel, is a fault of that window and goes to the fault policy (retry,
+   skip, pause, abort); such a window is never recorded as valid;
+6. record one posture row, flushed and fsynced (the recorder), with every event and raw frame.
+
+Everything is in clock time (`drivers.clock`), so the same code drives a real rig, a scaled
+simulation and a replay. The runtime owns no thread: transports' taps hand raw traffic over
+through a deque that a task drains on the loop.
+
+Not modelled here: planning (the `sequencer`), what a fault means physically (the drivers say
+it), telemetry.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import dataclasses
+import logging
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from daq.acquire import ChannelStats, ChannelWindow, all_stable, window_stats
+from daq.boundary import CommandFaultError
+from daq.fault_policy import FaultPolicy
+from daq.recorder import Column, Recorder
+from drivers.events import HealthEvent, Reading, Recovered
+from drivers.tap import RawRecord
+
+log = logging.getLogger(__name__)
+
+MEASURED = ("joints", "lvdt", "alpha", "beta", "phi")
+
+
+@dataclasses.dataclass(frozen=True)
+class Roles:
+    """Which device and channel of the rig gives each measured quantity."""
+
+    sliders: tuple[tuple[str, str], ...]  # six (device, channel)
+    lvdt: tuple[str, str]
+    alpha: tuple[str, str]
+    beta: tuple[str, str]
+    phi: tuple[str, str]
+    servo: str  # the servo-axes device
+
+    def measured(self) -> dict[str, tuple[str, str]]:
+        out = {f"slider{i + 1}": dc for i, dc in enumerate(self.sliders)}
+        out.update(lvdt=self.lvdt, alpha=self.alpha, beta=self.beta, phi=self.phi)
+        return out
+
+
+def roles_from_drivers(drivers: Mapping[str, Any], kinds: Mapping[str, str]) -> Roles:
+    """The roles from the connected drivers (`kinds`: device name -> driver name)."""
+
+    def device(kind: str) -> str:
+        names = [d for d, k in kinds.items() if k == kind]
+        if not names:
+            raise CommandFaultError(f"the rig has no {kind} device, which a campaign needs")
+        return names[0]
+
+    enc = device("ds3002-encoder")
+    sliders = tuple((enc, ch) for ch in drivers[enc].channels)
+    if len(sliders) != 6:
+        raise CommandFaultError(f"device {enc} has {len(sliders)} slider channels, expected 6")
+    inc = device("ds2002-inclinometer")
+    lvdt_kind = "pml1000-lvdt" if "pml1000-lvdt" in kinds.values() else "ds2002-lvdt-analog"
+    lv = device(lvdt_kind)
+    rot = device("ds3001-rotary")
+    a, b = drivers[inc].channels[:2]
+    return Roles(
+        sliders=sliders,
+        lvdt=(lv, drivers[lv].channels[0]),
+        alpha=(inc, a),
+        beta=(inc, b),
+        phi=(rot, drivers[rot].channels[0]),
+        servo=device("can-servo-axes"),
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class Move:
+    """One planned move: the posture it ends at and its setpoints in time."""
+
+    index: int
+    pose_cmd: np.ndarray  # (6,) m, rad
+    times: np.ndarray  # (M,) clock s from the move's start
+    sliders: np.ndarray  # (M, 6) m
+
+
+@dataclasses.dataclass(frozen=True)
+class Settle:
+    mode: str = "window"  # or "delay"
+    window_s: float = 0.2
+    tolerances: Mapping[str, float] = dataclasses.field(default_factory=dict)  # channel -> SI
+    timeout_s: float = 5.0
+    delay_s: float = 0.5
+
+
+@dataclasses.dataclass(frozen=True)
+class Guard:
+    """The live guard's limits: stop when |lvdt| > lvdt_limit or a tilt > tilt_limit."""
+
+    lvdt_limit: float  # m
+    tilt_limit: float  # rad
+
+
+@dataclasses.dataclass(frozen=True)
+class RuntimeOptions:
+    settle: Settle
+    acquire_s: float
+    policy: FaultPolicy
+    guard: Guard
+    in_position_timeout_s: float = 10.0
+    poll_s: float = 0.01
+
+
+POSTURE_COLUMNS = [
+    Column("plan_index", "i8"),
+    Column("t_clock", "f8", (), "s"),
+    Column("t_host", "f8", (), "s"),
+    Column("settle_s", "f8", (), "s"),
+    Column("retries", "i4"),
+    Column("quality", "S64"),
+    *[
+        Column(
+            f"std_{m}",
+            "f8",
+            (6,) if m == "joints" else (),
+            "m" if m in ("joints", "lvdt") else "rad",
+        )
+        for m in MEASURED
+    ],
+    *[Column(f"count_{m}", "i4", (6,) if m == "joints" else ()) for m in MEASURED],
+]
+
+
+@dataclasses.dataclass
+class Progress:
+    """What a progress display shows; updated by the runtime."""
+
+    done: int = 0
+    total: int = 0
+    valid: int = 0
+    retried: int = 0
+    faults: collections.Counter[str] = dataclasses.field(default_factory=collections.Counter)
+    started_clock: float = 0.0
+
+
+class CampaignRuntime:
+    """Executes moves on a connected rig and records them; see the module docstring."""
+
+    def __init__(
+        self,
+        conn: Any,
+        roles: Roles,
+        recorder: Recorder,
+        options: RuntimeOptions,
+        *,
+        on_progress: Callable[[Progress], None] | None = None,
+    ) -> None:
+        self.conn, self.roles, self.rec, self.opt = conn, roles, recorder, options
+        self.clock = conn.clock
+        self.servo = conn.drivers[roles.servo]
+        self.on_progress = on_progress
+        self.progress = Progress()
+        keep = max(options.settle.window_s, options.acquire_s) * 2 + 1.0
+        self.windows = {name: ChannelWindow(keep) for name in roles.measured()}
+        self._by_source = {dc: name for name, dc in roles.measured().items()}
+        self.events: list[HealthEvent] = []
+        self._raw: collections.deque[RawRecord] = collections.deque()
+        self._tasks: list[asyncio.Task[None]] = []
+        self._posture = -1
+
+    # -- plumbing -------------------------------------------------------------------------------
+    async def start(self) -> None:
+        for t in self.conn.transports.values():
+            t.taps.add(self._raw.append)  # deque.append is safe from a reader thread
+        for dev, driver in self.conn.drivers.items():
+            self._tasks.append(asyncio.create_task(self._readings(dev, driver.subscribe())))
+            self._tasks.append(asyncio.create_task(self._events(driver.events())))
+        self._tasks.append(asyncio.create_task(self._drain_raw()))
+        self.event("start", "runtime", "")
+
+    async def stop(self) -> None:
+        for t in self.conn.transports.values():
+            t.taps.remove(self._raw.append)
+        for task in self._tasks:
+            task.cancel()
+        for task in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        self._drain_once()
+
+    async def _readings(self, dev: str, q: asyncio.Queue[Reading]) -> None:
+        while True:
+            r = await q.get()
+            name = self._by_source.get((dev, r.channel))
+            if name is not None:
+                self.windows[name].add(r)
+
+    async def _events(self, q: asyncio.Queue[HealthEvent]) -> None:
+        while True:
+            ev = await q.get()
+            self.events.append(ev)
+            self.rec.add(
+                "events",
+                {
+                    "t_clock": ev.t_clock,
+                    "t_host": ev.t_host,
+                    "kind": ev.kind,
+                    "source": f"{ev.driver}.{ev.channel}",
+                    "posture": self._posture,
+                    "detail": _detail(ev),
+                },
+            )
+
+    def event(self, kind: str, source: str, detail: str) -> None:
+        """Record a runtime event (start, stop, fault, retry, pause, resume, guard stop...)."""
+        self.rec.add(
+            "events",
+            {
+                "t_clock": self.clock.now(),
+                "t_host": time.time(),
+                "kind": kind,
+                "source": source,
+                "posture": self._posture,
+                "detail": detail,
+            },
+        )
+
+    def _drain_once(self) -> None:
+        while self._raw:
+            r = self._raw.popleft()
+            table = f"raw/{r.kind}/{r.transport}"
+            if table not in self.rec.tables:
+                continue
+            if r.kind == "can":
+                data = np.zeros(8, dtype=np.uint8)
+                data[: len(r.data)] = np.frombuffer(r.data[:8], dtype=np.uint8)
+                self.rec.add(
+                    table,
+                    {
+                        "t_clock": r.t_clock,
+                        "t_host": r.t_host,
+                        "id": r.can_id,
+                        "flags": 2 if r.direction == "tx" else 0,
+                        "dlc": len(r.data),
+                        "data": data,
+                    },
+                )
+            else:
+                for k in range(0, max(len(r.data), 1), 64):
+                    chunk = r.data[k : k + 64]
+                    data = np.zeros(64, dtype=np.uint8)
+                    data[: len(chunk)] = np.frombuffer(chunk, dtype=np.uint8)
+                    self.rec.add(
+                        table,
+                        {
+                            "t_clock": r.t_clock,
+                            "t_host": r.t_host,
+                            "length": len(chunk),
+                            "data": data,
+                        },
+                    )
+
+    async def _drain_raw(self) -> None:
+        while True:
+            await asyncio.sleep(0.05)
+            self._drain_once()
+            self.rec.maybe_flush()
+
+    # -- one posture ----------------------------------------------------------------------------
+    async def _move(self, move: Move) -> str | None:
+        """Stream the setpoints; returns "GuardStop" if the guard stopped the motion."""
+        t0 = self.clock.now()
+        for t_rel, q in zip(move.times, move.sliders, strict=True):
+            delay = t0 + float(t_rel) - self.clock.now()
+            if delay > 0:
+                await self.clock.sleep(delay)
+            reason = self._guard()
+            if reason:
+                held = [self._latest_value(dc) for dc in self.roles.sliders]
+                if all(v is not None for v in held):
+                    self.servo.command(held)
+                self.event("GuardStop", "runtime", reason)
+                return "GuardStop"
+            self.servo.command([float(x) for x in q])
+            self.rec.add(
+                "trajectory",
+                {
+                    "t_clock": self.clock.now(),
+                    "t_host": time.time(),
+                    "move": move.index,
+                    "sliders": np.asarray(q, dtype=float),
+                },
+            )
+        return None
+
+    def _latest_value(self, dc: tuple[str, str]) -> float | None:
+        r = self.conn.drivers[dc[0]].latest(dc[1])
+        return None if r is None else r.value
+
+    def _guard(self) -> str:
+        g = self.opt.guard
+        lv = self.conn.drivers[self.roles.lvdt[0]].latest(self.roles.lvdt[1])
+        if lv is not None and lv.valid and abs(lv.value) > g.lvdt_limit:
+            return f"LVDT at {lv.value * 1e3:+.3f} mm, limit +/-{g.lvdt_limit * 1e3:.3f} mm"
+        for role in (self.roles.alpha, self.roles.beta):
+            r = self.conn.drivers[role[0]].latest(role[1])
+            if r is not None and r.valid and abs(r.value) > g.tilt_limit:
+                return (
+                    f"{role[1]} at {math.degrees(r.value):+.2f} deg, "
+                    f"limit +/-{math.degrees(g.tilt_limit):.2f} deg"
+                )
+        return ""
+
+    async def _until(self, test: Callable[[], bool], timeout: float) -> bool:
+        deadline = self.clock.now() + timeout
+        while not test():
+            if self.clock.now() > deadline:
+                return False
+            await self.clock.sleep(self.opt.poll_s)
+        return True
+
+    async def _settle(self) -> tuple[str | None, float]:
+        s = self.opt.settle
+        t0 = self.clock.now()
+        if s.mode == "delay":
+            await self.clock.sleep(s.delay_s)
+            return None, self.clock.now() - t0
+        ok = await self._until(
+            lambda: all_stable(self.windows, self.clock.now(), s.window_s, s.tolerances),
+            s.timeout_s,
+        )
+        return (None if ok else "SettleTimeout"), self.clock.now() - t0
+
+    def _window_faults(self, t0: float, t1: float) -> list[str]:
+        kinds = [
+            ev.kind
+            for ev in self.events
+            if not isinstance(ev, Recovered) and t0 <= ev.t_clock <= t1
+        ]
+        return kinds
+
+    async def _acquire(self) -> tuple[dict[str, ChannelStats], float, float]:
+        t0 = self.clock.now()
+        await self.clock.sleep(self.opt.acquire_s)
+        t1 = self.clock.now()
+        stats = {name: window_stats(w.since(t0)) for name, w in self.windows.items()}
+        return stats, t0, t1
+
+    async def posture(self, move: Move) -> bool:
+        """Measure one posture, with the fault policy's retries; records its row. Returns valid."""
+        self._posture = move.index
+        attempt = 0
+        while True:
+            t_start = self.clock.now()
+            kinds: list[str] = []
+            stopped = await self._move(move) if attempt == 0 or not self._at(move) else None
+            if stopped:
+                kinds.append(stopped)
+            elif not await self._until(self.servo.in_position, self.opt.in_position_timeout_s):
+                kinds.append("InPositionTimeout")
+            settle_s = math.nan
+            stats: dict[str, ChannelStats] = {}
+            if not kinds:
+                why, settle_s = await self._settle()
+                if why:
+                    kinds.append(why)
+                stats, _, t1 = await self._acquire()
+                kinds += self._window_faults(t_start, t1)
+                kinds += [
+                    f"Invalid:{name}" for name, st in stats.items() if st.invalid or st.count == 0
+                ]
+            if not kinds:
+                self._record(move, stats, settle_s, attempt, "ok", valid=True)
+                return True
+            fault_kinds = [
+                k.split(":")[0] if not k.startswith("Invalid") else "Stale" for k in kinds
+            ]
+            self.progress.faults.update(set(fault_kinds))
+            action = self.opt.policy.decide(fault_kinds, attempt)
+            detail = ",".join(sorted(set(kinds)))
+            self.event("fault", "runtime", f"{detail}: {action}")
+            if action == "abort":
+                self._record(move, stats, settle_s, attempt, f"abort:{detail}", valid=False)
+                raise CommandFaultError(
+                    f"posture {move.index + 1}: {detail}; the fault policy aborts the campaign "
+                    "(data kept: resume with daq run --resume)"
+                )
+            if action == "skip":
+                self._record(move, stats, settle_s, attempt, f"skip:{detail}", valid=False)
+                return False
+            if action == "pause":
+                self.event("pause", "runtime", detail)
+                healthy = await self._until(self._healthy, self.opt.policy.pause_timeout_s)
+                self.event("resume", "runtime", "healthy" if healthy else "pause timed out")
+                if not healthy:
+                    self._record(move, stats, settle_s, attempt, f"abort:{detail}", valid=False)
+                    raise CommandFaultError(
+                        f"posture {move.index + 1}: {detail}; the rig did not recover within "
+                        f"{self.opt.policy.pause_timeout_s:g} s (data kept)"
+                    )
+            attempt += 1
+            self.progress.retried += 1
+            self.event("retry", "runtime", f"attempt {attempt + 1}")
+            if self.servo.faults():
+                self.servo.command(list(move.sliders[-1]), clear_fault=True)
+
+    def _at(self, move: Move) -> bool:
+        return (
+            self.servo.in_position()
+            and self.servo.targets is not None
+            and np.allclose(self.servo.targets, move.sliders[-1])
+        )
+
+    def _healthy(self) -> bool:
+        for dev, ch in self.roles.measured().values():
+            r = self.conn.drivers[dev].latest(ch)
+            if r is None or not r.valid:
+                return False
+        return not self.servo.faults()
+
+    def _record(
+        self,
+        move: Move,
+        stats: Mapping[str, ChannelStats],
+        settle_s: float,
+        retries: int,
+        quality: str,
+        *,
+        valid: bool,
+    ) -> None:
+        def get(name: str) -> ChannelStats:
+            return stats.get(name, ChannelStats.empty())
+
+        sl = [get(f"slider{i + 1}") for i in range(6)]
+        row: dict[str, Any] = {
+            "pose_cmd": move.pose_cmd,
+            "joints": np.array([s.mean for s in sl]),
+            "valid": bool(valid),
+            "plan_index": move.index,
+            "t_clock": self.clock.now(),
+            "t_host": time.time(),
+            "settle_s": settle_s,
+            "retries": retries,
+            "quality": quality,
+            "std_joints": np.array([s.std for s in sl]),
+            "count_joints": np.array([s.count for s in sl]),
+        }
+        for m in ("lvdt", "alpha", "beta", "phi"):
+            row[m] = get(m).mean
+            row[f"std_{m}"] = get(m).std
+            row[f"count_{m}"] = get(m).count
+        self._drain_once()
+        self.rec.add_posture(row)
+        self.progress.done += 1
+        self.progress.valid += int(valid)
+        if self.on_progress:
+            self.on_progress(self.progress)
+
+    async def travel(self, move: Move) -> None:
+        """A move without a measurement (home at the end, to the next posture on resume)."""
+        self._posture = move.index
+        stopped = await self._move(move)
+        if stopped:
+            raise CommandFaultError(f"move {move.index + 1}: the guard stopped it ({stopped})")
+        if not await self._until(self.servo.in_position, self.opt.in_position_timeout_s):
+            raise CommandFaultError(f"move {move.index + 1}: the axes did not reach position")
+
+    async def run(self, moves: Sequence[Move]) -> Progress:
+        """Measure every move in order; returns the final progress."""
+        self.progress.total = self.progress.done + len(moves)
+        self.progress.started_clock = self.clock.now()
+        for move in moves:
+            await self.posture(move)
+        self.event("stop", "runtime", "completed")
+        return self.progress
+
+
+def _detail(ev: HealthEvent) -> str:
+    fields = {
+        f.name: getattr(ev, f.name)
+        for f in dataclasses.fields(ev)
+        if f.name not in ("driver", "channel", "t_clock", "t_host", "t_source")
+    }
+    return " ".join(f"{k}={v}" for k, v in fields.items())
