@@ -196,11 +196,17 @@ class Rig:
 
 
 def load_rig(path: str | Path) -> Rig:
-    """Read and validate a rig file (or a campaign file with a [rig] table)."""
+    """Read and validate a rig file, or the rig of a campaign file: its inline `[rig]` table or
+    the rig file its `rig = "PATH"` names (relative to the campaign file)."""
     path = Path(path)
     doc = load_toml(path)
-    if "rig" in doc and isinstance(doc["rig"], dict) and "devices" not in doc:
-        doc = doc["rig"]
+    if "rig" in doc and "devices" not in doc:
+        if isinstance(doc["rig"], dict):
+            return rig_from_dict(doc["rig"], path, path.parent, prefix="rig")
+        if isinstance(doc["rig"], str):
+            rig_path = path.parent / doc["rig"]
+            return rig_from_dict(load_toml(rig_path, "rig"), rig_path, rig_path.parent)
+        raise InputError(str(path), "rig", "expected a rig file's path or a [rig] table")
     return rig_from_dict(doc, path, path.parent)
 
 
