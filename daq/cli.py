@@ -3,8 +3,9 @@ error boundary (`daq.boundary`).
 
 Exit status: 0 done, 1 an internal error (a bug: please report it), 2 bad input (one line on
 stderr naming the file and key), 3 a fault stopped the command (data kept), 130 interrupted by
-SIGINT or SIGTERM. BLAS runs single-threaded unless OPENBLAS_NUM_THREADS (or OMP_NUM_THREADS)
-says otherwise: the problems here are small and threads cost more than they give.
+SIGINT or SIGTERM (`entry` is the program's quick way out). BLAS runs single-threaded unless
+OPENBLAS_NUM_THREADS (or OMP_NUM_THREADS) says otherwise: the problems here are small and threads
+cost more than they give.
 """
 
 from __future__ import annotations
@@ -15,14 +16,17 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse
+import atexit
+import contextlib
 import importlib
 import logging
+import signal
 import sys
 from collections.abc import Sequence
 from typing import NoReturn
 
 from calib.errors import InputError
-from daq.boundary import install_sigterm, run_command
+from daq.boundary import EXIT_INTERRUPTED, install_sigterm, run_command
 from daq.commands import COMMANDS
 
 log = logging.getLogger("daq")
@@ -96,5 +100,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     return run_command(call, verbose=state["verbose"])
 
 
+def entry() -> NoReturn:
+    """The `daq` program: `main()`, then an exit that skips the interpreter's teardown of its
+    modules (a few hundred milliseconds once numpy, scipy and h5py are loaded, more on a busy
+    machine), so that a command stopped by SIGINT or SIGTERM ends at once. The exit handlers
+    still run and stdout and stderr are flushed; a second signal during the exit is ignored."""
+    try:
+        status = main()
+    except KeyboardInterrupt:  # between the boundary and here
+        status = EXIT_INTERRUPTED
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
+    with contextlib.suppress(Exception):
+        atexit._run_exitfuncs()  # logging's flush, multiprocessing's and h5py's clean-up
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(status)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

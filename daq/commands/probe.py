@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 from typing import Any
 
 from daq.commands import args as types
+
+log = logging.getLogger("daq")
 
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
@@ -92,6 +95,7 @@ def run(args: argparse.Namespace) -> int:
 
     rig = load_rig(args.rig)
     endpoints = read_endpoints(args.endpoints) if args.endpoints else None
+    log.info("probing %s (%s) for %g s", shown(rig.path), rig.spec.backend, args.seconds)
     rows = asyncio.run(probe(rig, seconds=args.seconds, endpoints=endpoints))
     healthy = all(r["valid"] and r["status"] == "ok" for r in rows)
     if args.json:
