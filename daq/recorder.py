@@ -29,7 +29,7 @@ import dataclasses
 import logging
 import os
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -152,10 +152,19 @@ class Recorder:
 
     # -- creation ---------------------------------------------------------------------------------
     @classmethod
-    def create(cls, path: str | Path, layout: Layout, *, flush_interval_s: float = 1.0) -> Recorder:
+    def create(
+        cls,
+        path: str | Path,
+        layout: Layout,
+        *,
+        flush_interval_s: float = 1.0,
+        fill: Callable[[Recorder], None] | None = None,
+    ) -> Recorder:
         """Lay out a new run file under a temporary name, switch it to SWMR, rename it into place.
 
-        The caller has checked `path` with the safe writer's `check_outputs`.
+        `fill`, when given, writes into the recorder before the rename (a resumed file's rows),
+        so that the file appears at `path` only complete. The caller has checked `path` with the
+        safe writer's `check_outputs`.
         """
         target = Path(os.path.realpath(path))
         tmp = temp_path_for(target)
@@ -175,6 +184,9 @@ class Recorder:
             for name, cols in layout.tables.items():
                 _Table.create(f.require_group(name), cols)
             f.swmr_mode = True
+            rec = cls(target, f, layout, flush_interval_s)
+            if fill is not None:
+                fill(rec)
             f.flush()
             os.fsync(f.id.get_vfd_handle())
             os.replace(tmp, target)
@@ -187,30 +199,55 @@ class Recorder:
             f.close()
             tmp.unlink(missing_ok=True)
             raise
-        return cls(target, f, layout, flush_interval_s)
+        return rec
 
     @classmethod
     def reopen(cls, path: str | Path, layout: Layout, *, flush_interval_s: float = 1.0) -> Recorder:
-        """Open an existing run file to append (a resumed campaign); its layout must match."""
+        """Continue an existing run file (a resumed campaign).
+
+        A file whose writer was killed keeps HDF5's "open for SWMR write" flag and cannot be
+        opened for writing again, so the file is rebuilt instead: a new file with the same layout
+        is laid out under a temporary name, every row, string and attribute of the old one copied
+        into it (read as a SWMR reader), and it replaces the old file only when complete. A crash
+        while resuming leaves the old file as it was. The old file must hold every table of
+        `layout`; its strings and attributes win over `layout`'s.
+        """
         path = Path(path)
         try:
-            f = h5py.File(path, "r+", libver=LIBVER)
+            old = h5py.File(path, "r", swmr=True, libver=LIBVER)
         except OSError as exc:
-            raise InputError(str(path), "", f"cannot be opened to append: {exc}") from None
-        try:
-            for name, cols in {
+            raise InputError(str(path), "", f"cannot be read to resume: {exc}") from None
+        with old:
+            tables = {
                 "postures": [*required_posture_columns(), *layout.posture_columns],
                 **layout.tables,
-            }.items():
+            }
+            for name, cols in tables.items():
                 for c in cols:
                     key = f"{name}/{c.name}"
-                    if key not in f or f[key].maxshape[0] is not None:
+                    if key not in old or old[key].maxshape[0] is not None:
                         raise InputError(str(path), "/" + key, "missing or not growable")
-            f.swmr_mode = True
-        except BaseException:
-            f.close()
-            raise
-        return cls(path, f, layout, flush_interval_s)
+            strings = {}
+            for key in layout.strings:
+                if key in old:
+                    value = old[key][()]
+                    strings[key] = value.decode("utf-8") if isinstance(value, bytes) else value
+                else:
+                    strings[key] = layout.strings[key]
+            attrs = {**layout.attrs, **{k: old.attrs[k] for k in old.attrs}}
+            copied = Layout(strings, layout.arrays, layout.posture_columns, layout.tables, attrs)
+
+            def copy_rows(rec: Recorder) -> None:
+                for name, cols in tables.items():
+                    n = int(old[f"{name}/{cols[0].name}"].shape[0])
+                    for c in cols:
+                        ds = rec.f[f"{name}/{c.name}"]
+                        ds.resize((n, *c.shape))
+                        if n:
+                            ds[:n] = old[f"{name}/{c.name}"][:n]
+                    (rec.postures if name == "postures" else rec.tables[name]).n = n
+
+            return cls.create(path, copied, flush_interval_s=flush_interval_s, fill=copy_rows)
 
     # -- writing ----------------------------------------------------------------------------------
     @property

@@ -1,0 +1,211 @@
+"""`daq run` end to end on the in-process simulated rig: a small campaign stopped by SIGKILL or
+SIGINT at a posture, resumed to the end, identified; and the refusals of bad runs."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from daq.runfile import read_run
+from tests.conftest import EXAMPLE, ROOT
+
+pytestmark = pytest.mark.slow
+
+N = 20
+
+
+def small_campaign(tmp_path: Path) -> Path:
+    """20 random postures on the default rig with its boards at 250 Hz, at 3x real time."""
+    rig = (ROOT / "examples" / "rig.toml").read_text()
+    for old, new in (
+        ("rate_hz = 1000.0", "rate_hz = 250.0"),
+        ("tick_hz = 1000.0", "tick_hz = 250.0"),
+        ("encoder_hz = 1000.0", "encoder_hz = 250.0"),
+        ("rotary_hz = 1000.0", "rotary_hz = 250.0"),
+        ("adc_hz = 1000.0", "adc_hz = 250.0"),
+        ("servo_hz = 100.0", "servo_hz = 50.0"),
+        ("status_hz = 100.0", "status_hz = 50.0"),
+        ("speed = 1.0", "speed = 3.0"),
+        ('geometry = "hexaslide.toml"', f'geometry = "{EXAMPLE}"'),
+    ):
+        assert old in rig, old
+        rig = rig.replace(old, new)
+    (tmp_path / "rig.toml").write_text(rig)
+    camp = tmp_path / "campaign.toml"
+    camp.write_text(
+        f"""rig = "rig.toml"
+[campaign]
+name = "small"
+output = "run.h5"
+[postures]
+count = {N}
+strategy = "random"
+[motion]
+slider_speed = 0.05
+slider_acceleration = 0.5
+setpoint_rate = 50.0
+[settle]
+window = 0.2
+[acquire]
+duration = 0.2
+[identify]
+holdout = 0.0
+"""
+    )
+    return camp
+
+
+def daq(*args: str, cwd: Path, timeout: float = 600) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "daq.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=timeout,
+    )
+
+
+def start(tmp_path: Path, camp: Path) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "daq.cli", "run", str(camp), "--no-identify"],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def postures_in(path: Path) -> int:
+    try:
+        with h5py.File(path, "r", swmr=True, libver=("v110", "v114")) as f:
+            return int(f["postures/valid"].shape[0])
+    except (OSError, KeyError):
+        return 0
+
+
+def wait_for_postures(path: Path, proc: subprocess.Popen[str], n: int, limit: float) -> int:
+    t_end = time.monotonic() + limit
+    while time.monotonic() < t_end and proc.poll() is None:
+        done = postures_in(path)
+        if done >= n:
+            return done
+        time.sleep(0.1)
+    raise AssertionError(f"the run did not reach {n} postures (exit {proc.poll()})")
+
+
+def check_complete(run: Path) -> None:
+    """N postures in plan order, no duplicate, >= 95 % valid, executed setpoints as planned."""
+    data = read_run(run)
+    assert len(data.measurements) == N
+    assert np.mean(data.valid) >= 0.95
+    with h5py.File(run, "r") as f:
+        order = f["postures/plan_index"][()]
+        assert order.tolist() == list(range(N))
+        planned = {
+            int(m): q
+            for m, q in zip(
+                f["plan/setpoints/move"][()], f["plan/setpoints/sliders"][()], strict=True
+            )
+        }
+        sent_moves = f["trajectory/move"][()]
+        sent = f["trajectory/sliders"][()]
+        assert f.attrs["state"] == "complete"
+    # every setpoint sent is a planned setpoint of its move (or, after a resume, the move's end)
+    by_move: dict[int, list[np.ndarray]] = {}
+    with h5py.File(run, "r") as f:
+        for m, q in zip(f["plan/setpoints/move"][()], f["plan/setpoints/sliders"][()], strict=True):
+            by_move.setdefault(int(m), []).append(q)
+    for m, q in zip(sent_moves, sent, strict=True):
+        assert any(np.array_equal(q, p) for p in by_move[int(m)]), f"move {m}: {q} not planned"
+    assert planned
+
+
+def test_sigkill_then_resume_completes_the_plan(tmp_path: Path) -> None:
+    camp = small_campaign(tmp_path)
+    run = tmp_path / "run.h5"
+    proc = start(tmp_path, camp)
+    kill_at = int(np.random.default_rng(7).integers(3, N - 5))
+    try:
+        wait_for_postures(run, proc, kill_at, 300)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    before = read_run(run)
+    k = len(before.measurements)
+    assert k >= kill_at
+    r = daq("run", "--resume", str(run), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    check_complete(run)
+    after = read_run(run)
+    # the postures completed before the kill are intact
+    assert np.array_equal(after.measurements.joints[:k], before.measurements.joints, equal_nan=True)
+    assert np.array_equal(after.valid[:k], before.valid)
+    # identified at the noise floor: micrometres after calibration, from tens of mm before
+    assert after.calibrations
+    with h5py.File(run, "r") as f:
+        summary = json.loads(f[f"calibration/{after.calibrations[-1]}/summary"][()])
+    assert max(summary["rms_after"][k] for k in "xyz") < 2e-5  # m
+    assert max(summary["rms_before"][k] for k in "xyz") > 1e-3
+    # a finished run is not resumed again
+    again = daq("run", "--resume", str(run), cwd=tmp_path)
+    assert again.returncode == 2 and "finished" in again.stderr
+    assert len(again.stderr.strip().splitlines()) == 1
+
+
+def test_sigint_stops_at_a_posture_boundary_and_resumes(tmp_path: Path) -> None:
+    camp = small_campaign(tmp_path)
+    run = tmp_path / "run.h5"
+    proc = start(tmp_path, camp)
+    wait_for_postures(run, proc, 2, 300)
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, err
+    assert time.monotonic() - t0 < 5.0
+    assert err.strip().splitlines()[-1] == "daq: error: interrupted"
+    k = len(read_run(run).measurements)
+    assert 2 <= k < N
+    r = daq("run", "--resume", str(run), "--no-identify", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    check_complete(run)
+
+
+def test_bad_runs_are_refused_and_nothing_is_written(tmp_path: Path) -> None:
+    camp = small_campaign(tmp_path)
+    existing = tmp_path / "run.h5"
+    existing.write_bytes(b"not yours")
+    r = daq("run", str(camp), cwd=tmp_path)
+    assert r.returncode == 2 and "exists" in r.stderr, r.stderr
+    assert existing.read_bytes() == b"not yours"
+    r = daq("run", "--resume", str(existing), cwd=tmp_path)
+    assert r.returncode == 2 and "not an HDF5 file" in r.stderr, r.stderr
+    synth = tmp_path / "synth.h5"
+    assert (
+        daq(
+            "synth", str(synth), "--model", str(EXAMPLE), "--postures", "20", cwd=tmp_path
+        ).returncode
+        == 0
+    )
+    r = daq("run", "--resume", str(synth), cwd=tmp_path)
+    assert r.returncode == 2 and "not a run of daq run" in r.stderr, r.stderr
+    r = daq("run", str(camp), "--set", "postures.count=0", "--out", "x.h5", cwd=tmp_path)
+    assert r.returncode == 2 and "postures.count" in r.stderr, r.stderr
+    for r in (daq("run", cwd=tmp_path),):
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "x.h5").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "campaign.toml",
+        "rig.toml",
+        "run.h5",
+        "synth.h5",
+    ]
+    assert os.path.getsize(existing) == len(b"not yours")
