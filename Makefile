@@ -18,7 +18,10 @@ venv: $(STAMP)
 demo: $(STAMP)
 	mkdir -p $(OUT)
 	$(BIN)/daq probe examples/rig.toml
-	$(BIN)/daq synth $(OUT)/synth.h5 --model examples/hexaslide.toml --postures 100 --seed 1
+	$(BIN)/daq check examples/campaign.toml
+	$(BIN)/daq run examples/quick-campaign.toml --out $(OUT)/quick.h5 --force
+	$(BIN)/daq inspect $(OUT)/quick.h5
+	$(BIN)/daq synth $(OUT)/synth.h5 --model examples/hexaslide.toml --postures 100 --seed 1 --force
 	$(BIN)/daq identify $(OUT)/synth.h5 --holdout 0.2 --seed 1 \
 		--json $(OUT)/identify.json --out-model $(OUT)/identified.toml
 
@@ -32,6 +35,7 @@ test: lint
 bench: $(STAMP)
 	$(BIN)/python benchmarks/identify.py
 	$(BIN)/python benchmarks/transport.py --seconds 60
+	$(BIN)/python benchmarks/plan.py
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache .ruff_cache .hypothesis

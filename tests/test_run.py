@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -24,43 +25,15 @@ N = 20
 
 
 def small_campaign(tmp_path: Path) -> Path:
-    """20 random postures on the default rig with its boards at 250 Hz, at 3x real time."""
-    rig = (ROOT / "examples" / "rig.toml").read_text()
-    for old, new in (
-        ("rate_hz = 1000.0", "rate_hz = 250.0"),
-        ("tick_hz = 1000.0", "tick_hz = 250.0"),
-        ("encoder_hz = 1000.0", "encoder_hz = 250.0"),
-        ("rotary_hz = 1000.0", "rotary_hz = 250.0"),
-        ("adc_hz = 1000.0", "adc_hz = 250.0"),
-        ("servo_hz = 100.0", "servo_hz = 50.0"),
-        ("status_hz = 100.0", "status_hz = 50.0"),
-        ("speed = 1.0", "speed = 3.0"),
-        ('geometry = "hexaslide.toml"', f'geometry = "{EXAMPLE}"'),
-    ):
-        assert old in rig, old
-        rig = rig.replace(old, new)
-    (tmp_path / "rig.toml").write_text(rig)
+    """The quick example campaign (20 random postures, boards at 250 Hz, 3x real time), copied
+    with its rig and geometry so that its output lands in `tmp_path`."""
+    for name in ("quick-campaign.toml", "quick-rig.toml", "hexaslide.toml"):
+        shutil.copy(ROOT / "examples" / name, tmp_path / name)
     camp = tmp_path / "campaign.toml"
-    camp.write_text(
-        f"""rig = "rig.toml"
-[campaign]
-name = "small"
-output = "run.h5"
-[postures]
-count = {N}
-strategy = "random"
-[motion]
-slider_speed = 0.05
-slider_acceleration = 0.5
-setpoint_rate = 50.0
-[settle]
-window = 0.2
-[acquire]
-duration = 0.2
-[identify]
-holdout = 0.0
-"""
-    )
+    text = (tmp_path / "quick-campaign.toml").read_text()
+    assert f"count = {N}" in text
+    camp.write_text(text.replace('output = "quick.h5"', 'output = "run.h5"'))
+    (tmp_path / "quick-campaign.toml").unlink()
     return camp
 
 
@@ -204,7 +177,8 @@ def test_bad_runs_are_refused_and_nothing_is_written(tmp_path: Path) -> None:
     assert not (tmp_path / "x.h5").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == [
         "campaign.toml",
-        "rig.toml",
+        "hexaslide.toml",
+        "quick-rig.toml",
         "run.h5",
         "synth.h5",
     ]
