@@ -265,7 +265,12 @@ def _posture_array(grp: h5py.Group, name: str, cols: int | None, path: Path) -> 
     try:
         return np.asarray(ds[()])
     except H5_ERRORS as exc:
-        raise InputError(str(path), key, f"cannot be read ({h5_reason(exc)})") from None
+        reason = h5_reason(exc)
+        if ds.fletcher32 and "filter" in reason:
+            reason = "its data fail their checksum: the file is damaged"
+        else:
+            reason = f"cannot be read ({reason})"
+        raise InputError(str(path), key, reason) from None
 
 
 def _dtype_name(dtype: np.dtype) -> str:

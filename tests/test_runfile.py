@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import h5py
 import numpy as np
 import pytest
@@ -95,3 +97,44 @@ def test_save_calibration_appends(run_path, rig) -> None:
     with h5py.File(p) as f:
         assert f["calibration"].attrs["latest"] == "002"
         assert np.isnan(f["calibration/001/std"][0])
+
+
+def test_array_datasets_carry_checksums_that_tell_damage(run_path) -> None:
+    p, _ = run_path
+    with h5py.File(p) as f:
+        for name in ("pose_cmd", "joints", "lvdt", "alpha", "beta", "phi", "valid"):
+            assert f[f"postures/{name}"].fletcher32, name
+        offset = f["postures/joints"].id.get_chunk_info(0).byte_offset
+    data = bytearray(p.read_bytes())
+    data[offset + 100 : offset + 108] = bytes(8)  # eight bytes of the joints' data zeroed
+    p.write_bytes(bytes(data))
+    with pytest.raises(InputError) as info:
+        read_run(p)
+    assert info.value.key == "/postures/joints" and "checksum" in info.value.message
+
+
+def test_a_truncated_file_is_refused(run_path) -> None:
+    p, _ = run_path
+    data = p.read_bytes()
+    p.write_bytes(data[: len(data) - 64])  # the last 64 bytes gone
+    with pytest.raises(InputError, match="truncated"):
+        read_run(p)
+
+
+def test_a_file_left_open_by_a_writer_is_read_and_says_so(run_path) -> None:
+    p, camp = run_path
+    assert read_run(p).open_for_writing is False
+    pid = os.fork()
+    if pid == 0:  # a SWMR writer that dies without closing the file
+        try:
+            f = h5py.File(p, "a", libver=("v110", "v114"))
+            f.swmr_mode = True
+            f.flush()
+        finally:
+            os._exit(0)
+    os.waitpid(pid, 0)
+    with pytest.raises(OSError, match="consistency flags"):
+        h5py.File(p, "r").close()
+    run = read_run(p)
+    assert run.open_for_writing is True
+    np.testing.assert_array_equal(run.valid, camp.valid)
