@@ -6,15 +6,29 @@ common implementation: a subclass converts its frames or bytes and calls `_sampl
 decides validity. A value is valid only when it is fresh, its frame carried no fault, it lies in
 the sensor's range, its sequence counter did not jump, and it passed the stuck and step checks.
 
-Staleness: a watchdog checks every `check_interval` clock seconds (a tenth of the stale limit,
-at least one period) and declares a channel stale once it has been silent for more than
-`stale_periods` periods, counted from its last sample or, for a channel that never delivered,
-from the driver's start. So a Stale event comes at most `limit + check_interval` after the
-silence began, by the watchdog's schedule; `Stale.late` says how much later the host actually ran
-that check. When the host itself stalls (a check runs more than half the limit late), silence is
-counted afresh from the end of the stall: frames waiting in a socket or queue while this process
-was not running are not a silent device. Not detected: a device that keeps sending the same
-sequence number forever reads as duplicates, then as stale.
+Staleness: a channel is stale once it has been silent for more than the limit (`stale_periods`
+periods), counted from its last sample or, for a channel that never delivered, from the driver's
+start (or the transport's return). Two ways to see it:
+
+- proven in source time: the transport hands every driver (`evidence`) the source time of the
+  frames it receives; a channel whose last sample (for one that never delivered: the first frame
+  its transport brought since the driver started) is older than a frame of its transport by more
+  than the limit is stale at once, with that frame's time as `Stale.t_source`. So the silence is
+  measured on the devices' clock, whatever this host's delay, and a Stale comes with the first
+  frame past the limit.
+- the whole transport silent: a watchdog checks every `check_interval` clock seconds (a tenth of
+  the limit, at least one period) and declares stale the channels of a transport that has
+  received nothing for more than the limit - as far as the transport listened: a CAN
+  transport's reader thread says until when it heard nothing (`heard`), so silence it did not
+  hear because it was not scheduled does not count, nor does the time by which a check ran late.
+  Such a Stale (`t_source` None) comes at the first check after the heard silence passed the
+  limit; `Stale.late` says how late the host ran that check. If this process itself stalled (a
+  check runs more than half the limit late), silence is counted afresh: frames waiting in a
+  socket or queue while this process was not running are not a silent device, and a simulated
+  device in this process was not running either.
+
+Not detected: a device that keeps sending the same sequence number reads as duplicates, then as
+stale.
 
 Subscriber queues are bounded by their owner; what a full queue refuses is counted per channel
 (`dropped_readings`, `dropped_events` in `health()`) and logged once per queue, never lost
@@ -187,6 +201,8 @@ class DriverBase:
         self._watchdog: asyncio.Task[None] | None = None
         self._count_from = 0.0  # clock time silence is counted from when nothing came since
         self._transport_down = False
+        self.next_deadline = -math.inf  # see `evidence`; -inf: recompute at the next frame
+        self._first_evidence: float | None = None  # source time of the first frame since start
 
     # -- the Driver protocol -----------------------------------------------------------------
     def subscribe(self, maxsize: int = 0) -> asyncio.Queue[Reading]:
@@ -235,6 +251,8 @@ class DriverBase:
 
     async def open(self) -> None:
         self._count_from = self.clock.now()
+        self._first_evidence = None
+        self.next_deadline = -math.inf
         self._watchdog = asyncio.get_running_loop().create_task(
             self._watch(), name=f"watchdog:{self.name}"
         )
@@ -278,6 +296,7 @@ class DriverBase:
         h = self._health[ch]
         if status == "ok" and h.status not in ("ok", "starting"):
             self._emit(Recovered(self.name, ch, t_clock, t_host, h.last_source, previous=h.status))
+            self.next_deadline = -math.inf  # watched again
         h.status = status
 
     def _check_seq(
@@ -400,20 +419,88 @@ class DriverBase:
         counted from now (a channel that stays silent goes stale)."""
         self._transport_down = False
         self._count_from = max(self._count_from, t_clock)
+        self._first_evidence = None
+        self.next_deadline = -math.inf
+
+    def _transport_time(self, attr: str) -> float | None:
+        """A clock time the driver's transport keeps (`last_rx`: its last receipt; `heard`: the
+        time until which it had nothing more); None when it keeps none."""
+        value = getattr(getattr(self, "transport", None), attr, None)
+        return value if isinstance(value, float) else None
+
+    def _watched(self) -> list[tuple[str, ChannelHealth]]:
+        """Channels that can go stale now: not stale already, not on a transport that is down."""
+        return [
+            (ch, h)
+            for ch, h in self._health.items()
+            if h.status != "stale" and not (h.status == "disconnected" and self._transport_down)
+        ]
+
+    def _declare_stale(self, ch: str, ev: Stale) -> None:
+        h = self._health[ch]
+        h.status = "stale"
+        h.stale_events += 1
+        self._emit(ev)
+
+    def _base(self, h: ChannelHealth) -> float:
+        """Source time a channel's silence is counted from: its last sample, or for a channel
+        that never delivered, the first frame its transport brought since the driver started."""
+        if h.last_source is not None:
+            return h.last_source
+        return self._first_evidence if self._first_evidence is not None else math.inf
+
+    def deadline(self) -> float:
+        """The source time after which some watched channel is stale unless it delivers (inf:
+        none can be)."""
+        bases = [self._base(h) for _, h in self._watched()]
+        return min(bases) + self.stale_limit if bases else math.inf
+
+    def evidence(self, t_source: float, t_clock: float, t_host: float) -> float:
+        """The transport received a frame taken at `t_source`: every watched channel whose last
+        sample is older than that by more than the limit is stale (silence proven in source
+        time, whatever this host's delay). Returns the new deadline; a transport calls this
+        only for frames later than `next_deadline`, which the driver lowers to -inf whenever a
+        channel is watched again."""
+        if self._watchdog is None:
+            return -math.inf  # not open: nothing is watched yet
+        if self._first_evidence is None:
+            self._first_evidence = t_source
+        for ch, h in self._watched():
+            base = self._base(h)
+            if t_source - base > self.stale_limit:
+                ev = Stale(
+                    self.name,
+                    ch,
+                    t_clock,
+                    t_host,
+                    t_source,
+                    periods=(t_source - base) / self.period,
+                    silent_since=base,
+                    until=t_source,
+                )
+                self._declare_stale(ch, ev)
+        return self.deadline()
 
     def _check_stale(self, now: float, late: float) -> None:
-        """One watchdog check at clock time `now`, run `late` clock seconds after its schedule."""
+        """One watchdog check at clock time `now`, run `late` clock seconds after its schedule:
+        the transport as a whole has been silent (nothing received) for more than the limit, as
+        far as it has listened (`heard`; `now` for a transport that does not say)."""
         if late > self.stale_limit / 2:
-            self._count_from = now  # this process was not running: frames may be waiting
+            # this process was not running: frames may be waiting, and a device in this process
+            # (a simulator) was not running either; silence is counted afresh
+            self._count_from = now
+            self.next_deadline = -math.inf
             return
-        for ch, h in self._health.items():
-            if h.status == "stale" or (h.status == "disconnected" and self._transport_down):
-                continue
-            since = max(h.last_clock if h.last_clock is not None else -math.inf, self._count_from)
-            silent = now - since
+        last_rx = self._transport_time("last_rx")
+        heard = self._transport_time("heard")
+        # what is known to have been silent: up to when the check was due (a late check knows
+        # nothing of the time it was not running), and no further than the transport listened
+        until = now - late if heard is None else min(heard, now - late)
+        quiet_since = max(last_rx if last_rx is not None else -math.inf, self._count_from)
+        for ch, h in self._watched():
+            since = max(h.last_clock if h.last_clock is not None else -math.inf, quiet_since)
+            silent = until - since
             if silent > self.stale_limit:
-                h.status = "stale"
-                h.stale_events += 1
                 ev = Stale(
                     self.name,
                     ch,
@@ -422,9 +509,10 @@ class DriverBase:
                     None,
                     periods=silent / self.period,
                     silent_since=since,
+                    until=until,
                     late=late,
                 )
-                self._emit(ev)
+                self._declare_stale(ch, ev)
 
     async def _watch(self) -> None:
         """Run `_check_stale` every `check_interval`, on a fixed schedule of clock time."""

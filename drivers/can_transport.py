@@ -15,7 +15,9 @@ that splits a frame).
 
 python-can's buses have blocking `recv`; neither the virtual nor the socketcand bus offers a file
 descriptor for the event loop. So each transport runs one explicit, named reader thread that does
-nothing but `bus.recv` and hand the frames it finds waiting, in batches, to the loop. A failure
+nothing but `bus.recv` and hand the frames it finds waiting, in batches, to the loop, or, after
+LISTEN seconds without any, say that the bus was quiet until then (`heard`): silence that the
+reader did not hear - because it was not scheduled - is not counted against a device. A failure
 of that thread is not silent: it is delivered to the loop, logged, and reported to every
 handler's `on_transport_down`. What is not detected here: a socketcand server that died while the
 client keeps spinning (its recv returns nothing) - the drivers see that as silence and report
@@ -23,7 +25,9 @@ their channels stale.
 
 Frame timestamps: a sent frame that carries none is stamped with the host's wall time, and a
 virtual bus keeps the sender's stamps (`preserve_timestamps`), as real interfaces stamp frames at
-their source. `source_time` turns a received frame's stamp into clock time.
+their source. `source_time` turns a received frame's stamp into clock time. Every frame's source
+time is also evidence for the drivers on the bus: a channel silent for longer than its limit
+while the bus carries later frames is stale (`DriverBase.evidence`).
 """
 
 from __future__ import annotations
@@ -37,7 +41,7 @@ from typing import Any, Protocol
 
 import can
 
-from drivers.clock import Clock
+from drivers.clock import Clock, wall_map
 from drivers.connect import (
     ConnectError,
     PermanentError,
@@ -54,6 +58,7 @@ __all__ = ["CanTransport", "ConnectError", "FrameHandler", "TransportError", "so
 log = logging.getLogger(__name__)
 
 BATCH = 512  # frames handed to the loop in one call at most
+LISTEN = 0.002  # wall seconds the reader waits for a frame before saying the bus is quiet
 MAX_STAMP_AGE = 60.0  # wall seconds: an older (or much newer) frame stamp is not believed
 
 
@@ -73,13 +78,9 @@ def source_time(msg: can.Message, clock: Clock) -> float | None:
     """The clock time at which a received frame was stamped at its source (None when it carries
     no believable stamp: none, or one more than a minute off the host's wall clock)."""
     stamp = msg.timestamp
-    if not stamp:
+    if not stamp or not -1.0 < time.time() - stamp < MAX_STAMP_AGE:
         return None
-    wall, now = time.time(), clock.now()
-    age = wall - stamp
-    if not -1.0 < age < MAX_STAMP_AGE:
-        return None
-    return now - age * clock.speed
+    return wall_map(clock).clock_of(stamp)
 
 
 def endpoint(config: dict[str, Any]) -> str:
@@ -128,6 +129,9 @@ class CanTransport:
         self._loop: asyncio.AbstractEventLoop | None = None
         self.frames_rx = 0
         self.frames_tx = 0
+        self.last_rx: float | None = None  # clock time of the last frame handed to the drivers
+        self.heard: float | None = None  # clock time until which the bus had nothing more
+        self._watchers: list[Any] = []  # handlers with `evidence` and `next_deadline`
         self.error: str | None = None
 
     @property
@@ -136,6 +140,8 @@ class CanTransport:
 
     def subscribe(self, ids: Iterable[int] | None, handler: FrameHandler) -> None:
         """Deliver frames with these arbitration ids (None: every frame) to handler."""
+        if callable(getattr(handler, "evidence", None)) and handler not in self._watchers:
+            self._watchers.append(handler)
         if ids is None:
             self._all.append(handler)
             return
@@ -191,18 +197,27 @@ class CanTransport:
         self._thread.start()
 
     def _reader(self) -> None:
+        """The reader thread: frames in batches to the loop; and, every LISTEN seconds without
+        any, word that the bus was heard to be quiet until then (`heard`)."""
         assert self.bus is not None and self._loop is not None
-        loop, bus = self._loop, self.bus
+        loop, bus, clock = self._loop, self.bus, self.clock
         try:
             while not self._stop.is_set():
-                msg = bus.recv(timeout=0.05)
+                asked = time.monotonic()
+                msg = bus.recv(timeout=LISTEN)
                 if msg is None:
+                    # a socketcand client whose server died returns at once, for ever: wait out
+                    # the period so that neither this thread nor the loop spins
+                    rest = LISTEN - (time.monotonic() - asked)
+                    if rest > 0:
+                        self._stop.wait(rest)
+                    loop.call_soon_threadsafe(self._quiet, clock.now())
                     continue
                 t_host = time.time()
                 batch = [msg]
                 while len(batch) < BATCH and (more := bus.recv(timeout=0)) is not None:
                     batch.append(more)
-                loop.call_soon_threadsafe(self._dispatch, batch, t_host)
+                loop.call_soon_threadsafe(self._dispatch, batch, t_host, clock.now())
         except Exception as exc:  # reported to the loop, never swallowed
             if not self._stop.is_set():
                 try:
@@ -210,9 +225,14 @@ class CanTransport:
                 except RuntimeError:  # the loop is closed already
                     log.error("CAN transport %s failed after its loop closed: %s", self.name, exc)
 
-    def _dispatch(self, batch: list[can.Message], t_host: float) -> None:
+    def _quiet(self, until: float) -> None:
+        self.heard = max(self.heard or until, until)
+
+    def _dispatch(self, batch: list[can.Message], t_host: float, until: float) -> None:
+        """Hand a batch to the handlers; the reader had nothing more at clock time `until`."""
         t_clock = self.clock.now()
         self.frames_rx += len(batch)
+        self.last_rx = t_clock
         for msg in batch:
             if self.taps:
                 self.taps.emit(
@@ -224,6 +244,13 @@ class CanTransport:
                 h.on_frame(msg, t_clock, t_host)
             for h in self._all:
                 h.on_frame(msg, t_clock, t_host)
+            t_source = source_time(msg, self.clock)
+            if t_source is None:
+                t_source = t_clock
+            for h in self._watchers:  # the frame's time is evidence of silence elsewhere
+                if t_source > h.next_deadline:
+                    h.next_deadline = h.evidence(t_source, t_clock, t_host)
+        self._quiet(max(until, t_clock))
 
     def _down(self, detail: str) -> None:
         self.error = detail

@@ -53,12 +53,20 @@ class HealthEvent:
 
 @dataclasses.dataclass(frozen=True, slots=True)
 class Stale(HealthEvent):
-    """No data for `periods` sample periods, counted from `silent_since` (clock time: the last
-    sample's receipt, or the driver's start for a channel that never delivered, or the end of a
-    host stall). `late` is how late the host ran the check that found it (clock s)."""
+    """No data for `periods` sample periods, counted from `silent_since`.
+
+    Proven by a later frame of the same transport (`t_source` set, the frame's source time):
+    `silent_since` is the source time of the channel's last sample (or the driver's start for a
+    channel that never delivered), `until` the proving frame's. Seen by the watchdog on a
+    transport that went quiet as a whole (`t_source` None): `silent_since` is the clock time of
+    the last receipt (or of the driver's start, or of the end of a host stall), `until` the
+    clock time until which the transport heard nothing, and `late` is how late the host ran the
+    check that found it (clock s). Either way `until - silent_since` is the silence, above the
+    limit."""
 
     periods: float = 0.0
     silent_since: float = 0.0
+    until: float = 0.0
     late: float = 0.0
 
 

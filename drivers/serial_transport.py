@@ -63,6 +63,7 @@ class SerialTransport:
         self._reconnect: asyncio.Task[None] | None = None
         self._closing = False
         self.bytes_rx = 0
+        self.last_rx: float | None = None  # clock time of the last bytes handed to the driver
         self.connected = False
 
     def subscribe(self, handler: ByteHandler) -> None:
@@ -116,6 +117,7 @@ class SerialTransport:
             return
         self.bytes_rx += len(data)
         t_host, t_clock = time.time(), self.clock.now()
+        self.last_rx = t_clock
         if self.taps:
             self.taps.emit(RawRecord(self.name, "serial", "rx", t_host, t_clock, data))
         if self.handler is not None:

@@ -31,6 +31,7 @@ class PtyPort:
         self.slave_name: str | None = None
         self.lines_sent = 0
         self.lines_dropped = 0
+        self.bytes_written = 0  # on the present pty
 
     @property
     def connected(self) -> bool:
@@ -41,6 +42,7 @@ class PtyPort:
         tty.setraw(slave)
         os.set_blocking(master, False)
         self.master, self.slave, self.slave_name = master, slave, os.ttyname(slave)
+        self.bytes_written = 0
         tmp = self.link.with_name(f".{self.link.name}.{os.getpid()}")
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
@@ -63,6 +65,7 @@ class PtyPort:
             log.warning("panel meter pty write failed: %s", exc)
             self.lines_dropped += 1
             return False
+        self.bytes_written += n
         if n != len(data):
             self.lines_dropped += 1
             return False

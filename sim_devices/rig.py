@@ -20,7 +20,6 @@ import copy
 import dataclasses
 import logging
 import math
-import time
 from collections.abc import Sequence
 from typing import Protocol
 
@@ -28,7 +27,7 @@ import can
 import numpy as np
 
 from calib import Geometry, device_readings, forward_kinematics, inverse_kinematics
-from drivers.clock import Clock
+from drivers.clock import Clock, wall_map
 from drivers.conversions import format_panel_line
 from drivers.dbc import load_database
 from sim_devices import servo
@@ -106,14 +105,24 @@ class SimRig:
 
     `counts` tells what faults did, for tests to compare with what the drivers saw: frames
     ("dropped", key), ("silent", key) and ("duplicated", key) by sequence key (enc0..enc5, rot,
-    adc, servo0..servo5), and meter lines written, ("meter", "ok" | "garbled" | "partial").
+    adc, servo0..servo5), and meter lines written, ("meter", "ok" | "garbled" | "partial");
+    `meter_lines` the lines on the present pty, each with the byte count at its end.
     """
 
     CATCH_UP = 20  # ticks simulated at most before other tasks get a turn
-    MAX_LAG = 1.0  # clock seconds behind after which the backlog is given up
 
-    def __init__(self, nominal: Geometry, truth: Geometry, config: SimConfig, clock: Clock) -> None:
+    def __init__(
+        self,
+        nominal: Geometry,
+        truth: Geometry,
+        config: SimConfig,
+        clock: Clock,
+        *,
+        max_lag: float = 1.0,
+    ) -> None:
+        """max_lag: clock seconds behind after which the backlog is given up (inf: never)."""
         self.nominal, self.truth, self.cfg, self.clock = nominal, truth, config, clock
+        self.max_lag = max_lag
         self.rng = np.random.default_rng(config.seed + 1_000_003)
         self.faults = FaultSet(list(config.faults))
         home = np.array([0.0, 0.0, nominal.L0, 0.0, 0.0, 0.0])
@@ -146,14 +155,19 @@ class SimRig:
         b = config.boards
         self._incl_bias = np.array(b.incl_bias_v, dtype=float)
         self.meter: PtyPort | None = None
-        self.meter_closed_at: float | None = None
+        self.meter_closed_at: float | None = None  # clock time
+        self.meter_closed_t: float | None = None  # rig time
+        self.command_t: float | None = None  # rig time of the last command received
+        self._yield_io = False
         self._update_pose()  # the true pose before the first frame
         self._start = clock.now()
-        self._wall_zero = time.time() - (clock.now() - self._start) / clock.speed
-        self._stamp = self._wall_zero
+        self._wall = wall_map(clock)
+        self._stamp = self._wall.wall_of(self._start)
         self.frames_sent = 0
         self.commands_received = 0
         self.counts: collections.Counter[tuple[str, str]] = collections.Counter()
+        # lines on the present pty: (bytes written up to the end of the line, what it was)
+        self.meter_lines: list[tuple[int, str]] = []
         self.skipped = 0.0
         self._warned_at = -math.inf
 
@@ -168,6 +182,7 @@ class SimRig:
             log.warning("undecodable servo command %s: %s", msg.data.hex(), exc)
             return
         self.commands_received += 1
+        self.command_t = self.t
         st = self.axes[axis]
         if sig["CLEAR_FAULT"] and not self.faults.find("servo", "servo", self.t, axis):
             self._latched[axis] = False
@@ -280,7 +295,8 @@ class SimRig:
 
     def _adc_frame(self, out: list[can.Message]) -> None:
         """CH1, CH2: the inclinometer's axes; CH3: the LVDT meter's analog output. OVERRANGE is
-        set when a channel's code sits at either end of the ADC's range."""
+        set when CH1 or CH2 sits at either end of the ADC's range (CH3's clipping shows in its
+        code)."""
         b, s = self.cfg.boards, self.cfg.sensors
         L, alpha, beta = self._readings
         angles = np.array([alpha + self._extra("adc", 0), beta + self._extra("adc", 1)])
@@ -293,7 +309,7 @@ class SimRig:
             self._raw("adc", 1, int(codes[1])),
             self._raw("adc", 2, min(max(analog, -half), half - 1)),
         ]
-        over = int(any(not -half < c < half - 1 for c in raw))
+        over = int(any(not -half < c < half - 1 for c in raw[:2]))  # the inclinometer's
         sig = {"CH1": raw[0], "CH2": raw[1], "CH3": raw[2], "FAULT": 0, "OVERRANGE": over}
         self._frame(self._adc, sig, "adc", "adc", out)
 
@@ -313,7 +329,7 @@ class SimRig:
     def _tick(self, dt: float, out: list[can.Message]) -> None:
         self.t += dt
         self.ticks += 1
-        self._stamp = self._wall_zero + self.t / self.clock.speed
+        self._stamp = self._wall.wall_of(self._start + self.t)
         self._step_servos(dt)
         k = self.ticks
         if k % self._div["pose"] == 0:
@@ -354,13 +370,17 @@ class SimRig:
         if self.faults.find("disconnect", "meter", self.t):
             if self.meter.connected:
                 self.meter.close()
-                self.meter_closed_at = self.clock.now()
+                self.meter_closed_at, self.meter_closed_t = self.clock.now(), self.t
+                self._yield_io = True
             return
         if not self.meter.connected:
             self.meter.open()
+            self.meter_lines = []
+            self._yield_io = True
         line, kind = self._meter_line()
         if self.meter.write(line):
             self.counts[("meter", kind)] += 1
+            self.meter_lines.append((self.meter.bytes_written, kind))
 
     # -- running -------------------------------------------------------------------------------
     def _skip_backlog(self, behind: float) -> None:
@@ -381,33 +401,36 @@ class SimRig:
 
         Each tick's frames carry the host's wall time of that tick (as a CAN interface stamps a
         frame when it arrives), also when they are produced late. A rig that is late catches up
-        CATCH_UP ticks at a time, letting other tasks run in between; more than MAX_LAG clock
-        seconds behind, it gives the backlog up rather than spiral.
+        CATCH_UP ticks at a time, letting other tasks run in between; more than `max_lag` clock
+        seconds behind, it gives the backlog up rather than spiral. When the meter's pty goes
+        away or comes back, the rig stops catching up and lets the loop poll its descriptors
+        first, so that a client sees it at the rig time it happened.
         """
         self.meter = meter
         if meter is not None and not meter.connected:
             meter.open()
         port.subscribe(list(self._cmd), self)
         dt = 1.0 / self.cfg.rates.tick_hz
-        speed = self.clock.speed
         self._start = self.clock.now() - self.t
         try:
             while True:
-                clock_now, wall_now = self.clock.now(), time.time()
+                clock_now = self.clock.now()
                 now = clock_now - self._start
-                if now - self.t > self.MAX_LAG:
+                if now - self.t > self.max_lag:
                     self._skip_backlog(now - self.t)
                     now = clock_now - self._start
-                self._wall_zero = wall_now - (clock_now - self._start) / speed
                 out: list[can.Message] = []
                 n = 0
-                while self.t + dt <= now and n < self.CATCH_UP:
+                while self.t + dt <= now and n < self.CATCH_UP and not self._yield_io:
                     self._tick(dt, out)
                     n += 1
                 if out:
                     port.send_many(out)
                     self.frames_sent += len(out)
-                if self.t + dt <= now:
+                if self._yield_io:
+                    self._yield_io = False
+                    await asyncio.sleep(1e-4)  # a timer, not a turn: descriptors are polled first
+                elif self.t + dt <= now:
                     await asyncio.sleep(0)  # still late: let the frames be read, then go on
                 else:
                     await self.clock.sleep(self.t + dt - now)

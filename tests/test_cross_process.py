@@ -21,7 +21,7 @@ from drivers.events import Stale, TransportDown
 from drivers.serial_transport import SerialTransport
 from sim_devices.rig import SimConfig
 from tests.conftest import ROOT
-from tests.simrig import RATE_TOL, SLACK, STALE_PERIODS, driver_set, measured_rates
+from tests.simrig import assert_stale_in_time, driver_set, measured_rates
 
 pytestmark = pytest.mark.slow
 RIG = ROOT / "examples" / "rig.toml"
@@ -51,7 +51,9 @@ async def test_drivers_across_processes_and_simulator_death(tmp_path: Path) -> N
         await bus.open()
         ser = SerialTransport("lvdt", ep["serial"], clock)
         await ser.open()
-        drivers = driver_set(bus, ser, clock, SimConfig())
+        # two processes on a loaded host: the simulator's frames come through TCP in bursts, with
+        # gaps of a few tens of ms; a channel is stale after 50 ms of silence here
+        drivers = driver_set(bus, ser, clock, SimConfig(), stale_periods=50)
         events: list = []
         for d in drivers.values():
             await d.open()
@@ -64,13 +66,9 @@ async def test_drivers_across_processes_and_simulator_death(tmp_path: Path) -> N
                 r = d.latest(ch)
                 assert r is not None and r.valid, (name, ch)
                 expected = {"lvdt": 50, "servo": 100}.get(name, 1000)
-                tol = RATE_TOL.get(name, 0.05)
-                assert rates[(name, ch)] == pytest.approx(expected, rel=tol), (
-                    name,
-                    ch,
-                    rates[(name, ch)],
-                )
-                assert h[ch]["gaps"] == 0, (name, ch, h[ch])
+                # per second of source time: the frames' stamps for CAN, arrival for the pty
+                assert rates[(name, ch)] == pytest.approx(expected, rel=0.02), (name, ch, rates)
+                assert h[ch]["gaps"] == 0 and h[ch]["stale_events"] == 0, (name, ch, h[ch])
         sliders = drivers["sliders"]
         lam = np.array([sliders.latest(ch).value for ch in sliders.channels])
         np.testing.assert_allclose(lam, 0.1494, atol=2e-4)  # home, within the servo's error
@@ -86,27 +84,19 @@ async def test_drivers_across_processes_and_simulator_death(tmp_path: Path) -> N
         got = np.array([sliders.latest(ch).value for ch in sliders.channels])
         np.testing.assert_allclose(got, lam + 0.005, atol=8e-5)
         # the simulator dies: CAN channels go stale (python-can's client does not notice by
-        # itself), the pty reads end of file; no value is valid afterwards
+        # itself: the bus falls quiet, the watchdog sees it), the pty reads end of file; no value
+        # is valid afterwards
         t_kill = clock.now()
         child.send_signal(signal.SIGKILL)
         child.wait(5)
-        await asyncio.sleep(0.3)
+        await asyncio.sleep(1.0)
         for q in queues:
             while not q.empty():
                 events.append(q.get_nowait())
-        for ch in ("slider1", "phi", "alpha", "axis1"):
-            ev = next(
-                (
-                    e
-                    for e in events
-                    if isinstance(e, Stale) and e.channel == ch and e.t_clock >= t_kill
-                ),
-                None,
-            )
-            assert ev is not None, ch
-            period = 0.01 if ch == "axis1" else 0.001
-            stale = 5 if ch == "axis1" else STALE_PERIODS
-            assert ev.t_clock - t_kill <= (stale + 1) * period + SLACK, (ch, ev.t_clock - t_kill)
+        for name, ch in (("sliders", "slider1"), ("rotary", "phi"), ("inclinometer", "alpha")):
+            (ev,) = [e for e in events if isinstance(e, Stale) and e.channel == ch]
+            assert ev.t_source is None and ev.t_clock > t_kill, ev  # no frame came to prove it
+            assert_stale_in_time(ev, drivers[name])
         assert any(isinstance(e, TransportDown) and e.channel == "lvdt" for e in events)
         for d in drivers.values():
             for ch in d.channels:

@@ -1,20 +1,30 @@
 """Every driver against the simulated rig in this process (python-can virtual bus, a real pty),
-and every fault kind detected within its stated number of periods, no faulty value marked valid.
+and every fault kind, each alone, detected within its stated latency, no faulty value valid.
 
-Stated detection latencies (asserted below, plus scheduling slack):
-- silence of a channel (board disconnect, bus silence): Stale within stale_periods + 1 periods;
-- lost frames: SequenceGap at the first frame after the gap;
-- stuck channel: StuckValue after `stuck_samples` identical samples;
+Latencies are measured in clock time at the source: a fault starts at a rig time, which is a
+clock time (`inject`), and each frame carries its tick's time, so an event's `t_source` says
+when the rig produced the sample that revealed it - whatever the host's delay in delivering it.
+Stated latencies (asserted below, with EPS = 0.1 ms for rebuilding source times, well under
+the 1 ms period):
+
+- lost frames: SequenceGap at the first frame after the gap, `missed` = the frames lost;
+- duplicated frames: DuplicateFrame for each repeat, never a SequenceGap;
+- stuck channel: StuckValue within `stuck_samples` periods of the fault's start;
 - noise burst: NoiseBurst at the first implausible sample;
-- garbled or partial serial lines: ParseError at the broken line;
-- panel meter disconnect: TransportDown at the first read after the pty went away, Recovered
-  after it came back;
-- servo fault: DeviceFault at the first status frame that carries it.
+- ADC over-range, LVDT beyond its range, servo fault: DeviceFault at the first frame or line
+  that carries it;
+- garbled and partial serial lines: one ParseError per broken line, partial ones flagged;
+- silence (board disconnect, bus silence, a channel that never delivers): Stale from the
+  watchdog check first due after `stale_periods` periods of silence (`assert_stale_in_time`),
+  counted from the last sample, which is the last frame before the fault;
+- panel meter disconnect: TransportDown within one meter period of the pty going away,
+  Recovered after it came back.
 """
 
 from __future__ import annotations
 
 import asyncio
+import math
 import os
 
 import numpy as np
@@ -22,6 +32,7 @@ import pytest
 
 from drivers.events import (
     DeviceFault,
+    DuplicateFrame,
     NoiseBurst,
     ParseError,
     Recovered,
@@ -32,11 +43,24 @@ from drivers.events import (
 )
 from sim_devices.faults import Fault
 from sim_devices.rig import Boards, SimConfig
-from tests.simrig import RATE_TOL, SLACK, STALE_PERIODS, measured_rates, simulated_bench
+from tests.simrig import (
+    EPS,
+    assert_stale_in_time,
+    drained,
+    inject,
+    meter_lines_read,
+    rig_rates,
+    rig_sleep,
+    samples_until,
+    simulated_bench,
+)
 
 pytestmark = pytest.mark.slow
 
 HAS_VCAN = os.path.exists("/sys/class/net/vcan0")
+PERIOD = 1e-3  # the boards' frame period (1 kHz)
+SERVO_PERIOD = 1e-2  # status frames at 100 Hz
+METER_PERIOD = 1 / 50
 
 
 @pytest.fixture(
@@ -64,6 +88,7 @@ TOL = {
     "servo": 2e-7,
     "lvdt_analog": 1.2e-5,
 }
+RATES = {"lvdt": 50, "servo": 100}  # others 1000 Hz
 
 
 def truth_of(bench, device: str, channel: str) -> float:
@@ -77,8 +102,8 @@ def truth_of(bench, device: str, channel: str) -> float:
     return rig._readings[0]
 
 
-def assert_valid_readings_true(bench, until: float = float("inf")) -> int:
-    """Every valid reading at rest lies within its sensor's tolerance of the truth."""
+def assert_valid_readings_true(bench, until: float = math.inf) -> int:
+    """Every valid reading (of a rig at rest) lies within its sensor's tolerance of the truth."""
     n = 0
     for dev, rs in bench.readings.items():
         for r in rs:
@@ -88,153 +113,350 @@ def assert_valid_readings_true(bench, until: float = float("inf")) -> int:
     return n
 
 
+def of(events, kind, channel=None, after=-math.inf):
+    return [
+        e
+        for e in events
+        if isinstance(e, kind) and (channel is None or e.channel == channel) and e.t_clock >= after
+    ]
+
+
+def first(events, kind, channel=None, after=-math.inf):
+    found = of(events, kind, channel, after)
+    return found[0] if found else None
+
+
+def readings_of(bench, device: str, channel: str, lo=-math.inf, hi=math.inf):
+    """Readings of a channel whose source time lies in [lo, hi)."""
+    return [r for r in bench.readings[device] if r.channel == channel and lo <= r.t_source < hi]
+
+
+async def settled(bench, targets, timeout: float = 5.0) -> float:
+    """Wait (in rig time) until every simulated axis has these targets and is in position; then
+    a checkpoint."""
+    rig = bench.rig
+    end = rig.t + timeout
+
+    def done() -> bool:
+        on = all(abs(st.target - x) < 1e-6 for st, x in zip(rig.axes, targets, strict=True))
+        return on and all(st.in_position(rig.cfg.servo) for st in rig.axes)
+
+    while not done():
+        assert rig.t < end, "the simulated axes did not settle"
+        await asyncio.sleep(0.005)
+    await rig_sleep(bench, 0.05)
+    return await drained(bench)
+
+
 async def test_every_driver_reads_the_simulated_rig(tmp_path, bus) -> None:
+    """At rest and without faults: every channel valid and true, at its rate (counted in rig
+    time between checkpoints: a frame more or less at either end), no event at all."""
     async with simulated_bench(tmp_path, bus_config=bus) as bench:
-        await asyncio.sleep(0.5)
+        await rig_sleep(bench, 0.5)
+        await drained(bench)
         for name, d in bench.drivers.items():
             for ch in d.channels:
                 r = d.latest(ch)
                 assert r is not None and r.valid, (name, ch, r)
                 assert abs(r.value - truth_of(bench, name, ch)) <= TOL[name], (name, ch)
-            for info in d.health().values():
-                assert info["gaps"] == 0 and info["parse_errors"] == 0
-        rates = await measured_rates(bench.drivers, bench.clock, 1.5)
+        rates, span = await rig_rates(bench, 1.5)
+        assert len(rates) == 16  # every CAN channel
         for (name, ch), rate in rates.items():
-            expected = {"lvdt": 50, "servo": 100}.get(name, 1000)
-            assert rate == pytest.approx(expected, rel=RATE_TOL.get(name, 0.05)), (name, ch, rate)
+            expected = RATES.get(name, 1000)
+            assert abs(rate - expected) * span <= 1.0 + 1e-6, (name, ch, rate, span)
+        # the meter: every line the rig wrote and the driver read is a sample, and the rig
+        # wrote 50 a second of rig time
+        read = meter_lines_read(bench)
+        assert bench.drivers["lvdt"].health()["lvdt"]["samples"] == read["ok"] > 70
+        assert abs(bench.rig.counts[("meter", "ok")] - 50 * bench.rig.t) <= 1
+        for name, d in bench.drivers.items():
+            for ch, info in d.health().items():
+                problems = ("gaps", "duplicates", "parse_errors", "faults", "stale_events")
+                assert all(info[k] == 0 for k in problems), (name, ch, info)
+                assert info["dropped_readings"] == info["dropped_events"] == 0
         assert assert_valid_readings_true(bench) > 5000
-        # no data problem at all; a Stale would only mean this host fell behind for 20 ms
-        unexpected = [e for e in bench.events if not isinstance(e, Recovered | Stale)]
-        assert not unexpected, unexpected[:5]
-        assert len([e for e in bench.events if isinstance(e, Stale)]) <= 3
+        assert bench.events == [], bench.events[:5]  # not a single Stale either
 
 
 async def test_servo_moves_settle_and_counters_follow(tmp_path, bus) -> None:
     async with simulated_bench(tmp_path, bus_config=bus) as bench:
-        await asyncio.sleep(0.3)
+        await rig_sleep(bench, 0.3)
+        await drained(bench)
         servo, sliders = bench.drivers["servo"], bench.drivers["sliders"]
         start = np.array([sliders.latest(ch).value for ch in sliders.channels])
         targets = start + np.array([0.01, -0.01, 0.005, 0.0, 0.02, -0.005])
         servo.command(list(targets))
-        t0 = bench.clock.now()
         assert not servo.in_position()
+        end = bench.rig.t + 3.0
         while not servo.in_position():
-            assert bench.clock.now() - t0 < 3.0, "servo did not settle"
-            await asyncio.sleep(0.01)
-        settle = bench.clock.now() - t0
+            assert bench.rig.t < end, "servo did not settle"
+            await asyncio.sleep(0.005)
+        # the status frames that said so were produced this long after the rig got the command
+        t_cmd = bench.rig.command_t + bench.rig._start
+        settle = max(servo.latest(ch).t_source for ch in servo.channels) - t_cmd
         assert 0.2 < settle < 2.0  # move plus a transient of a few tenths of a second
-        await asyncio.sleep(0.05)
+        await settled(bench, targets)
         got = np.array([sliders.latest(ch).value for ch in sliders.channels])
         assert np.max(np.abs(got - targets)) < 80e-6  # ~15 um control error, 4 um counts
         assert np.max(np.abs(got - bench.rig.sliders())) < 8e-6
-        # the device follows the true pose: phi and inclinations change with the move
-        assert bench.drivers["rotary"].latest("phi").valid
+        # the device follows the true pose: phi changes with the move and is read true
+        phi = bench.drivers["rotary"].latest("phi")
+        assert phi.valid and abs(phi.value - bench.rig.pose[5]) < 6e-5
 
 
 async def test_counters_unwrap_across_their_wraps(tmp_path, bus) -> None:
     boards = Boards(encoder_start_counts=2**32 - 37_358 + 500, rotary_start_counts=2**24 - 50)
     async with simulated_bench(tmp_path, SimConfig(boards=boards), bus_config=bus) as bench:
-        await asyncio.sleep(0.3)
+        await rig_sleep(bench, 0.3)
+        await drained(bench)
         sliders, rotary = bench.drivers["sliders"], bench.drivers["rotary"]
         # raw counters sit just past the wrap, the converted values are where the sliders are
         assert all(sliders.latest(ch).raw < 1000 for ch in sliders.channels)
-        # move the sliders down through the wrap and back
+        # move the sliders down through the wrap; compare once the rig stands still again
         start = np.array([sliders.latest(ch).value for ch in sliders.channels])
         bench.drivers["servo"].command(list(start - 0.02))
-        await asyncio.sleep(1.5)
+        await settled(bench, start - 0.02)
         assert all(sliders.latest(ch).raw > 2**32 - 10_000 for ch in sliders.channels)
         np.testing.assert_allclose(
             [sliders.latest(ch).value for ch in sliders.channels], bench.rig.sliders(), atol=8e-6
         )
         assert abs(rotary.latest("phi").value - bench.rig.pose[5]) < 6e-5
+        assert not of(bench.events, SequenceGap) and not of(bench.events, Stale)
 
 
-def first(events, kind, channel=None, after=0.0):
-    for e in events:
-        if isinstance(e, kind) and e.t_clock >= after and (channel is None or e.channel == channel):
-            return e
-    return None
+# -- each fault kind alone -------------------------------------------------------------------
 
 
-async def test_faults_are_detected_and_never_valid(tmp_path, bus) -> None:
-    async with simulated_bench(tmp_path, bus_config=bus) as bench:
-        rig, clock = bench.rig, bench.clock
-        await asyncio.sleep(0.4)
+async def test_board_disconnect_goes_stale_and_recovers(tmp_path) -> None:
+    async with simulated_bench(tmp_path) as bench:
+        await rig_sleep(bench, 0.3)
+        start, end = await inject(bench, 0.2, kind="disconnect", target="encoder")
+        sliders = bench.drivers["sliders"]
+        for i, ch in enumerate(sliders.channels):
+            (ev,) = of(bench.events, Stale, ch)
+            assert_stale_in_time(ev, sliders)  # proven by the other boards' frames
+            last = readings_of(bench, "sliders", ch, hi=start)[-1]
+            assert start - PERIOD - EPS <= last.t_source < start + EPS  # the last before it
+            assert ev.t_source is not None and ev.silent_since == last.t_source
+            assert not readings_of(bench, "sliders", ch, start + EPS, end - EPS)
+            back = first(bench.events, Recovered, ch, after=ev.t_clock)
+            assert back is not None and back.t_source >= end - EPS
+            (gap,) = of(bench.events, SequenceGap, ch)
+            assert gap.missed == bench.rig.counts[("silent", f"enc{i}")] > 150
+        assert {e.driver for e in bench.events} == {"sliders"}
+        assert sliders.health()["slider1"]["stale_events"] == 1
 
-        async def inject(fault_kw: dict, lasting: float) -> float:
-            t_clock = clock.now()
-            rig.inject(Fault(start=rig.now(), duration=lasting, **fault_kw))
-            await asyncio.sleep(lasting + 0.25)
-            return t_clock
 
-        period = 1e-3
-        # a board falls silent: stale within stale_periods + 1 periods
-        t = await inject({"kind": "disconnect", "target": "encoder"}, 0.2)
-        ev = first(bench.events, Stale, "slider3", after=t)
-        assert ev is not None and ev.t_clock - t <= (STALE_PERIODS + 1) * period + SLACK
-        assert first(bench.events, Recovered, "slider3", after=ev.t_clock) is not None
-        # the whole bus falls silent
-        t = await inject({"kind": "silence", "target": "bus"}, 0.2)
-        for ch in ("phi", "alpha", "axis1"):
-            ev = first(bench.events, Stale, ch, after=t)
-            assert ev is not None, ch
-        # lost frames: a gap at the first frame after it
-        t = await inject({"kind": "drop", "target": "rotary", "probability": 0.2}, 0.3)
-        gaps = [e for e in bench.events if isinstance(e, SequenceGap) and e.t_clock >= t]
-        assert len(gaps) > 20 and sum(e.missed for e in gaps) > 30
-        # a stuck inclinometer channel: after 200 identical samples
-        t = await inject({"kind": "stuck", "target": "adc", "channel": 0}, 0.5)
-        ev = first(bench.events, StuckValue, "alpha", after=t)
-        assert ev is not None and ev.t_clock - t <= 200 * period + SLACK
-        stuck_valid = [
-            r
-            for r in bench.readings["inclinometer"]
-            if r.channel == "alpha" and ev.t_clock < r.t_clock < t + 0.45 and r.valid
+async def test_bus_silence_makes_every_can_channel_stale(tmp_path) -> None:
+    async with simulated_bench(tmp_path) as bench:
+        await rig_sleep(bench, 0.3)
+        # long enough to be seen on a loaded host, whose stalls make the watchdog count afresh
+        start, _ = await inject(bench, 1.0, kind="silence", target="bus")
+        for name, d in bench.drivers.items():
+            for ch in d.channels:
+                stale = of(bench.events, Stale, ch)
+                if name == "lvdt":
+                    assert not stale  # the serial line is not on the bus
+                    continue
+                assert len(stale) == 1, (name, ch)
+                assert stale[0].t_source is None  # no frame at all: the watchdog saw it
+                assert_stale_in_time(stale[0], d)
+                last = readings_of(bench, name, ch, hi=start)[-1]
+                period = SERVO_PERIOD if name == "servo" else PERIOD
+                assert start - period - EPS <= last.t_source < start + EPS, (name, ch)
+                assert first(bench.events, Recovered, ch, after=stale[0].t_clock) is not None
+
+
+async def test_a_channel_that_never_delivers_goes_stale(tmp_path) -> None:
+    silent = SimConfig(faults=(Fault(kind="disconnect", target="rotary", start=0.0),))
+    async with simulated_bench(tmp_path, silent) as bench:
+        await rig_sleep(bench, 0.3)
+        await drained(bench)
+        rotary = bench.drivers["rotary"]
+        (ev,) = of(bench.events, Stale, "phi")
+        assert_stale_in_time(ev, rotary)
+        assert rotary.latest("phi") is None and rotary.health()["phi"]["samples"] == 0
+        assert rotary.health()["phi"]["status"] == "stale"
+        assert {e.channel for e in bench.events} == {"phi"}
+
+
+async def test_lost_frames_are_counted_at_the_first_frame_after(tmp_path) -> None:
+    async with simulated_bench(tmp_path) as bench:
+        await rig_sleep(bench, 0.3)
+        await inject(bench, 0.3, kind="drop", target="rotary", probability=0.2)
+        gaps = of(bench.events, SequenceGap, "phi")
+        lost = bench.rig.counts[("dropped", "rot")]
+        assert lost > 20 and sum(g.missed for g in gaps) == lost
+        phi = readings_of(bench, "rotary", "phi")
+        by_source = {r.t_source: k for k, r in enumerate(phi)}
+        for g in gaps:  # reported with the first frame after the lost ones
+            k = by_source[g.t_source]
+            assert abs(phi[k].t_source - phi[k - 1].t_source - (g.missed + 1) * PERIOD) < EPS
+        assert not of(bench.events, Stale) and {e.channel for e in bench.events} == {"phi"}
+
+
+async def test_duplicated_frames_are_reported_as_duplicates(tmp_path) -> None:
+    async with simulated_bench(tmp_path) as bench:
+        await rig_sleep(bench, 0.3)
+        t0 = await drained(bench)
+        await inject(bench, 0.3, kind="duplicate", target="encoder", probability=0.3)
+        t1 = await drained(bench)
+        n0, n1 = samples_until(bench, t0), samples_until(bench, t1)
+        sliders = bench.drivers["sliders"]
+        for i, ch in enumerate(sliders.channels):
+            dups = of(bench.events, DuplicateFrame, ch)
+            assert len(dups) == bench.rig.counts[("duplicated", f"enc{i}")] > 30
+            assert sliders.health()[ch]["duplicates"] == len(dups)
+            # a repeated frame is not a new sample: one sample a tick, as without the fault
+            assert n1[("sliders", ch)] - n0[("sliders", ch)] == round((t1 - t0) * 1e3)
+        assert not of(bench.events, SequenceGap)
+        assert {type(e) for e in bench.events} == {DuplicateFrame}
+
+
+async def test_stuck_inclinometer_channel(tmp_path) -> None:
+    async with simulated_bench(tmp_path) as bench:
+        await rig_sleep(bench, 0.3)
+        start, end = await inject(bench, 0.5, kind="stuck", target="adc", channel=0)
+        incl = bench.drivers["inclinometer"]
+        (ev,) = of(bench.events, StuckValue, "alpha")
+        assert -EPS <= ev.t_source - start <= incl.stuck_samples * PERIOD + EPS
+        assert not [
+            r for r in readings_of(bench, "inclinometer", "alpha", ev.t_source, end) if r.valid
         ]
-        assert not stuck_valid
-        # a noise burst on beta
-        t = await inject({"kind": "noise", "target": "adc", "channel": 1, "magnitude": 0.2}, 0.3)
-        ev = first(bench.events, NoiseBurst, "beta", after=t)
-        assert ev is not None and ev.t_clock - t <= 3 * period + SLACK
-        # garbled and partial panel meter lines
-        t = await inject({"kind": "garble", "target": "meter", "probability": 0.5}, 0.4)
-        t2 = await inject({"kind": "partial", "target": "meter", "probability": 0.5}, 0.4)
-        assert len([e for e in bench.events if isinstance(e, ParseError) and t <= e.t_clock]) >= 10
-        # the panel meter goes away and comes back
-        t = await inject({"kind": "disconnect", "target": "meter"}, 0.4)
-        ev = first(bench.events, TransportDown, "lvdt", after=t)
-        assert ev is not None and ev.t_clock - t <= 3 / 50 + SLACK
+        assert first(bench.events, Recovered, "alpha", after=ev.t_clock).t_source >= end - EPS
+        assert {e.channel for e in bench.events} == {"alpha"}
+
+
+async def test_noise_burst_at_the_first_implausible_sample(tmp_path) -> None:
+    async with simulated_bench(tmp_path) as bench:
+        await rig_sleep(bench, 0.3)
+        start, end = await inject(bench, 0.3, kind="noise", target="adc", channel=1, magnitude=0.1)
+        incl = bench.drivers["inclinometer"]
+        ev = first(bench.events, NoiseBurst, "beta")
+        calm = readings_of(bench, "inclinometer", "beta", hi=start)[-1].value
+        burst = readings_of(bench, "inclinometer", "beta", start - EPS, end)
+        implausible = next(r for r in burst if abs(r.value - calm) > incl.max_step)
+        assert ev.t_source == implausible.t_source
+        assert ev.t_source - start <= 5 * PERIOD + EPS  # each sample is implausible at p = 0.93
+        assert not [r for r in burst if r.valid and r.t_source >= ev.t_source]
+        assert {e.channel for e in bench.events} == {"beta"}
+
+
+async def test_adc_over_range_is_never_valid(tmp_path) -> None:
+    """alpha driven 0.6 rad past its true angle: the sine law puts it beyond the ADC's +/-5 V."""
+    async with simulated_bench(tmp_path) as bench:
+        await rig_sleep(bench, 0.3)
+        start, end = await inject(bench, 0.2, kind="offset", target="adc", channel=0, magnitude=0.6)
+        for ch in ("alpha", "beta"):  # the board's over-range flag covers the frame
+            (ev,) = of(bench.events, DeviceFault, ch)
+            assert "over-range" in ev.detail
+            assert -EPS <= ev.t_source - start <= PERIOD + EPS
+            during = readings_of(bench, "inclinometer", ch, start + EPS, end - EPS)
+            assert len(during) > 150 and not [r for r in during if r.valid]
+            assert first(bench.events, Recovered, ch, after=ev.t_clock) is not None
+        alpha = readings_of(bench, "inclinometer", "alpha", start + EPS, end - EPS)
+        assert all(r.raw == 2**15 - 1 for r in alpha)  # the code clipped at the top
+        assert {e.driver for e in bench.events} == {"inclinometer"}
+
+
+async def test_serial_lvdt_beyond_its_range_is_never_valid(tmp_path) -> None:
+    """The panel meter reads 29 mm short, beyond the LVDT's +/-12.7 mm. (A serial line carries no
+    timestamps, so the faulty lines are told by their value, not by their time.)"""
+    async with simulated_bench(tmp_path) as bench:
+        await rig_sleep(bench, 0.3)
+        await inject(bench, 0.3, kind="offset", target="meter", magnitude=-0.029)
+        (ev,) = of(bench.events, DeviceFault, "lvdt")
+        beyond = [r for r in bench.readings["lvdt"] if abs(r.value) > 0.0127]
+        assert len(beyond) >= 10 and not [r for r in beyond if r.valid]
+        assert ev.t_clock == beyond[0].t_clock and "beyond its range" in ev.detail
+        assert first(bench.events, Recovered, "lvdt", after=ev.t_clock) is not None
+        assert {e.channel for e in bench.events} == {"lvdt"}
+
+
+async def test_analog_lvdt_beyond_its_range_is_never_valid(tmp_path) -> None:
+    """The meter's analog output driven 29 mm short: the ADC clips, the sample is a fault."""
+    async with simulated_bench(tmp_path) as bench:
+        await rig_sleep(bench, 0.3)
+        start, end = await inject(
+            bench, 0.2, kind="offset", target="adc", channel=2, magnitude=-0.029
+        )
+        (ev,) = of(bench.events, DeviceFault, "lvdt_analog")
+        assert -EPS <= ev.t_source - start <= PERIOD + EPS
+        during = readings_of(bench, "lvdt_analog", "lvdt_analog", start + EPS, end - EPS)
+        assert len(during) > 150 and not [r for r in during if r.valid]
+        assert first(bench.events, Recovered, "lvdt_analog", after=ev.t_clock) is not None
+        assert {e.channel for e in bench.events} == {"lvdt_analog"}
+
+
+@pytest.mark.parametrize("kind", ["garble", "partial"])
+async def test_broken_meter_lines_are_told_apart(tmp_path, kind) -> None:
+    async with simulated_bench(tmp_path) as bench:
+        await rig_sleep(bench, 0.3)
+        await inject(bench, 0.4, kind=kind, target="meter", probability=0.5)
+        meter = bench.drivers["lvdt"]
+        read = meter_lines_read(bench)
+        h = meter.health()["lvdt"]
+        broken = read["garbled" if kind == "garble" else "partial"]
+        assert broken >= 5 and h["parse_errors"] == broken
+        assert h["partial_lines"] == (broken if kind == "partial" else 0)
+        # every whole line is read, also one that follows a partial line on the same line
+        assert h["samples"] == read["ok"] and bench.meter.lines_dropped == 0
+        errors = of(bench.events, ParseError, "lvdt")
+        assert len(errors) == broken and all(e.partial == (kind == "partial") for e in errors)
+        assert {type(e) for e in bench.events} == {ParseError}
+
+
+async def test_panel_meter_disconnect_and_return(tmp_path) -> None:
+    async with simulated_bench(tmp_path) as bench:
+        await rig_sleep(bench, 0.3)
+        meter, rig = bench.drivers["lvdt"], bench.rig
+        seen_at: list[float] = []  # rig time when the driver learnt of it
+        down = meter.on_transport_down
+
+        def record(detail: str, t_clock: float, t_host: float) -> None:
+            seen_at.append(rig.t)
+            down(detail, t_clock, t_host)
+
+        meter.on_transport_down = record
+        await inject(bench, 0.4, kind="disconnect", target="meter")
+        ev = first(bench.events, TransportDown, "lvdt")
+        # before the meter's next line was due (in rig time: a host stall stalls the rig too)
+        assert ev is not None and 0 <= seen_at[0] - rig.meter_closed_t < METER_PERIOD
         back = first(bench.events, Recovered, "lvdt", after=ev.t_clock)
-        assert back is not None
-        during = [
-            r for r in bench.readings["lvdt"] if ev.t_clock < r.t_clock < back.t_clock and r.valid
-        ]
-        assert not during, (t, ev, back, during[:2])
-        # a servo fault latches until cleared
-        t = await inject({"kind": "servo", "target": "servo", "channel": 2}, 0.1)
-        ev = first(bench.events, DeviceFault, "axis3", after=t)
-        assert ev is not None and ev.t_clock - t <= 2 * 0.01 + SLACK
+        assert back is not None and back.previous == "disconnected"
+        during = [r for r in bench.readings["lvdt"] if ev.t_clock < r.t_clock < back.t_clock]
+        assert not during, during[:2]
+        assert {e.driver for e in bench.events} == {"lvdt"}
+
+
+async def test_servo_fault_latches_until_cleared(tmp_path) -> None:
+    async with simulated_bench(tmp_path) as bench:
+        await rig_sleep(bench, 0.3)
+        start, _ = await inject(bench, 0.1, kind="servo", target="servo", channel=2)
+        (ev,) = of(bench.events, DeviceFault, "axis3")
+        assert -EPS <= ev.t_source - start <= SERVO_PERIOD + EPS
         servo = bench.drivers["servo"]
         assert servo.faults() == ["axis3"] and not servo.in_position()
-        t_clear = clock.now()
-        servo.command(servo.targets or [a.target for a in rig.axes], clear_fault=True)
-        await asyncio.sleep(0.1)
-        assert servo.faults() == []
-        # the rig stood still until then: every value marked valid was a true value
-        assert assert_valid_readings_true(bench, until=t_clear) > 10_000
-        del t2
+        servo.command([a.target for a in bench.rig.axes], clear_fault=True)
+        end = bench.rig.t + 1.0
+        while servo.faults():
+            assert bench.rig.t < end, "the fault was not cleared"
+            await asyncio.sleep(0.005)
+        assert {e.channel for e in bench.events} == {"axis3"}
+
+
+# -- clock and configuration ------------------------------------------------------------------
 
 
 async def test_clock_speed_factor_runs_the_rig_faster(tmp_path) -> None:
-    """At speed 3 the streams keep their rates in clock time and run three times as fast in host
-    time."""
+    """At speed 3 the clock runs three times as fast as the host's, and the streams keep their
+    rates per second of clock time (counted in source time)."""
     import time
 
     from drivers.clock import ScaledClock
     from sim_devices.rig import Rates
 
     fast = ScaledClock(3.0)
-    # one process carries rig and drivers here: streams at 250 Hz keep within its CPU at 3x
     rates = Rates(
         tick_hz=250,
         pose_hz=250,
@@ -245,19 +467,17 @@ async def test_clock_speed_factor_runs_the_rig_faster(tmp_path) -> None:
         meter_hz=50,
     )
     async with simulated_bench(tmp_path, SimConfig(rates=rates), clock=fast) as bench:
-        await asyncio.sleep(0.4)  # past the start-up
+        await rig_sleep(bench, 0.4)  # past the start-up
         servo, sliders = bench.drivers["servo"], bench.drivers["sliders"]
-        n0, m0 = servo.health()["axis1"]["samples"], sliders.health()["slider1"]["samples"]
         t_host, t_clock = time.monotonic(), fast.now()
+        before = servo.health()["axis1"], sliders.health()["slider1"]
         await asyncio.sleep(1.0)
         host_s, clock_s = time.monotonic() - t_host, fast.now() - t_clock
-        assert clock_s == pytest.approx(3 * host_s, rel=0.02)
-        # per clock second, the streams keep their configured rates
-        assert (servo.health()["axis1"]["samples"] - n0) / clock_s == pytest.approx(50, rel=0.05)
-        assert (sliders.health()["slider1"]["samples"] - m0) / clock_s == pytest.approx(
-            250, rel=0.05
-        )
-        assert bench.rig.now() - bench.rig.t < 0.1
+        assert clock_s == pytest.approx(3 * host_s, rel=0.01)
+        after = servo.health()["axis1"], sliders.health()["slider1"]
+        for b, a, hz in zip(before, after, (50, 250), strict=True):
+            span = a["t_last"] - b["t_last"]
+            assert abs(a["samples"] - b["samples"] - hz * span) <= 1.0 + 1e-6, (a, b, hz)
 
 
 def test_scheduled_faults_from_the_rig_file(tmp_path) -> None:
