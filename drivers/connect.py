@@ -101,7 +101,7 @@ async def open_with_retries(
     policy: RetryPolicy,
 ) -> T:
     """Call `attempt(remaining_clock_seconds)` until it returns, the attempts are used up or the
-    deadline passes; raise ConnectError(subject, endpoint, "REASON (N attempts in S s)") then.
+    deadline passes; raise ConnectError(subject, endpoint, "REASON; N attempts in S s") then.
 
     An attempt raises OSError, TimeoutError or any other Exception to be retried, or
     PermanentError to stop at once. Cancellation is not caught: it ends the open at once.
@@ -139,7 +139,7 @@ async def open_with_retries(
         pause = min(pause * 2.0, policy.max_backoff)
     spent = clock.now() - start
     tries = f"{n} attempt{'s' if n != 1 else ''} in {spent:.1f} s"
-    raise ConnectError(subject, endpoint, f"{reason} ({tries})") from None
+    raise ConnectError(subject, endpoint, f"{reason}; {tries}") from None
 
 
 async def call_in_thread(
