@@ -35,6 +35,7 @@ from tests.test_hostile_kit import (
     check_case,
     check_error_line,
     device_nodes_intact,
+    hostile_base,  # noqa: F401 (the autouse fixture of the known files)
     params,
     prepare,
     run_in_process,

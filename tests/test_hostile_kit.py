@@ -28,11 +28,11 @@ JSON, hostile path, argument, pipe or stdout, signal during work or a write:
 |-----------|----------|-------|-------|-----------|-------|----------|-------|--------|-------|
 | daq       |        0 |     0 |     0 |         0 |     0 |        5 |     0 |      0 |     5 |
 | synth     |      114 |     0 |     0 |         0 |    40 |       16 |     1 |      1 |   172 |
-| identify  |       74 |     0 |   113 |         0 |    77 |       18 |     3 |     31 |   316 |
+| identify  |       74 |     0 |   113 |         0 |    77 |       18 |     3 |     32 |   317 |
 | inspect   |        0 |     0 |    83 |         0 |    14 |        3 |     3 |      0 |   103 |
 | probe     |       16 |    51 |     0 |        21 |    13 |        8 |     1 |      1 |   111 |
 | sim serve |       16 |    49 |     0 |         0 |    42 |        3 |     0 |      5 |   115 |
-| total     |      220 |   100 |   196 |        21 |   186 |       53 |     8 |     38 |   822 |
+| total     |      220 |   100 |   196 |        21 |   186 |       53 |     8 |     39 |   823 |
 
 `python -m tests.test_hostile_kit` prints the table.
 """
@@ -157,23 +157,33 @@ def params(cases: Sequence[Case]) -> list[Any]:
 _base_dir: Path | None = None
 
 
-def base_dir() -> Path:
+def rig_text() -> str:
+    """The example rig file with its geometry at `geo.toml` beside it."""
+    rig = RIG_EXAMPLE.read_text().replace('geometry = "hexaslide.toml"', 'geometry = "geo.toml"')
+    assert 'geometry = "geo.toml"' in rig
+    return rig
+
+
+@pytest.fixture(scope="session", autouse=True)
+def hostile_base(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A directory with geo.toml, rig.toml (backend sim, geometry = geo.toml) and run.h5 (a
-    synthetic run of 30 postures), made once per process and never changed."""
+    synthetic run of 30 postures), made once per session and never changed. Autouse: a module of
+    the corpus imports it."""
     global _base_dir
     if _base_dir is None:
         from calib import Geometry
         from daq.simulated import synthesize_run
 
-        d = Path(tempfile.mkdtemp(prefix="hexdaq-hostile-base-"))
+        d = tmp_path_factory.mktemp("hostile-base")
         shutil.copyfile(EXAMPLE, d / "geo.toml")
-        rig = RIG_EXAMPLE.read_text().replace(
-            'geometry = "hexaslide.toml"', 'geometry = "geo.toml"'
-        )
-        assert 'geometry = "geo.toml"' in rig
-        (d / "rig.toml").write_text(rig)
+        (d / "rig.toml").write_text(rig_text())
         synthesize_run(d / "run.h5", Geometry.load(EXAMPLE), N_BASE_POSTURES, 2)
         _base_dir = d
+    return _base_dir
+
+
+def base_dir() -> Path:
+    assert _base_dir is not None, "the hostile_base fixture makes the known files"
     return _base_dir
 
 

@@ -20,7 +20,12 @@ from pathlib import Path
 
 import pytest
 
-from tests.test_hostile_kit import Case, check_case, params
+from tests.test_hostile_kit import (  # hostile_base: the autouse fixture of the known files
+    Case,
+    check_case,
+    hostile_base,  # noqa: F401
+    params,
+)
 
 Setup = Callable[[Path], None]
 LONG = "a" * 300

@@ -36,9 +36,9 @@ import pytest
 from tests.conftest import EXAMPLE
 from tests.test_hostile_kit import (
     FORBIDDEN,
-    RIG_EXAMPLE,
     daq_command,
     device_nodes_intact,
+    rig_text,
     snapshot,
     subprocess_env,
     tree_diff,
@@ -47,7 +47,7 @@ from tests.test_hostile_kit import (
 KILL_POINTS = 24  # kills that land while the write is under way (counted, not assumed)
 INTERRUPT_POINTS = 4
 SIGNAL_CASES: dict[tuple[str, str], int] = {
-    ("identify", "signal"): KILL_POINTS + 1 + INTERRUPT_POINTS + 1 + 1,
+    ("identify", "signal"): KILL_POINTS + 1 + INTERRUPT_POINTS + 1 + 2,
     ("synth", "signal"): 1,
     ("probe", "signal"): 1,
     ("sim serve", "signal"): 5,  # SIGINT, SIGTERM, a live file refused, a stale one replaced,
@@ -390,9 +390,7 @@ TIMINGS: dict[str, float] = {}
 
 def _geometry_and_rig(d: Path) -> None:
     shutil.copyfile(EXAMPLE, d / "geo.toml")
-    (d / "rig.toml").write_text(
-        RIG_EXAMPLE.read_text().replace('geometry = "hexaslide.toml"', 'geometry = "geo.toml"')
-    )
+    (d / "rig.toml").write_text(rig_text())
 
 
 def test_sigint_ends_identify_within_a_second(tmp_path: Path) -> None:
@@ -411,6 +409,51 @@ def test_sigint_ends_identify_within_a_second(tmp_path: Path) -> None:
     TIMINGS["identify"] = dt
     assert dt < 1.0, dt
     assert tree_diff(before, snapshot(tmp_path)) == []
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
+    except FileNotFoundError:
+        return []
+    return [int(c) for c in text.split()]
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux's /proc")
+def test_sigint_ends_a_hung_hdf5_read_within_a_second(tmp_path: Path) -> None:
+    """A run file with zeros over the text of its true geometry (in the global heap) hangs the
+    HDF5 library; the read runs in a child with a deadline (10 s here), and SIGINT ends the
+    command at once, the reader child with it."""
+    from calib import Geometry
+    from daq.simulated import synthesize_run
+
+    run = tmp_path / "run.h5"
+    synthesize_run(run, Geometry.load(EXAMPLE), 30, 2)
+    data = bytearray(run.read_bytes())
+    at = data.rfind(b"[mechanism]") - 1024
+    data[at : at + 2048] = bytes(2048)
+    run.write_bytes(bytes(data))
+    with running(["identify", "run.h5"], tmp_path) as r:
+        deadline = time.monotonic() + 60
+        while not (readers := _children(r.proc.pid)):
+            assert r.proc.poll() is None and time.monotonic() < deadline, r.rest()
+            time.sleep(0.01)
+        time.sleep(0.5)  # inside the read, which would last until the deadline
+        assert r.proc.poll() is None
+        dt = r.signal_and_time(signal.SIGINT)
+        assert r.proc.returncode == 130
+        check_interrupted(r.rest())
+    TIMINGS["identify (hung HDF5 read)"] = dt
+    assert dt < 1.0, dt
+    for pid in readers:
+        assert not Path(f"/proc/{pid}").exists() or "Z" in _state(pid), pid
+
+
+def _state(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(") ", 1)[1][:1]
+    except (FileNotFoundError, IndexError):
+        return "gone"
 
 
 def test_sigint_ends_synth_within_a_second(tmp_path: Path) -> None:
