@@ -6,8 +6,9 @@ string, the nominal geometry TOML) and `/postures/` with datasets of equal lengt
 bool. Simulated runs add `/sim/truth` (the true geometry TOML). Identification results go under
 `/calibration/NNN/` (see `save_calibration`).
 
-Array datasets are written with a Fletcher-32 checksum (HDF5's own), and the file format's
-metadata carries checksums too, so damage inside them is told when read. What no checksum covers
+Array datasets written here (`write_run`, `save_calibration`) carry a Fletcher-32 checksum
+(HDF5's own), and the file format's metadata carries checksums too, so damage inside them is told
+when read; files without data checksums are read as before. What no checksum covers
 is the global heap holding variable-length strings (`/model/nominal`, `/sim/truth`): damage there
 can hang the HDF5 library, which is why every read runs with a deadline (`daq.hdf5_guard`).
 A file whose consistency flags say a writer has it open is read as a SWMR reader, and only then
