@@ -129,12 +129,16 @@ def test_cli_missing_rig_file(tmp_path: Path) -> None:
 
 
 def test_probe_in_process_sim() -> None:
+    """Rates per second of source time: the frames' own stamps for CAN (a host that falls
+    behind and catches up in a burst counts the same), arrival for the serial line."""
     r = daq("probe", str(RIG), "--json")
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
     assert doc["healthy"] and doc["backend"] == "sim"
     rows = {c["channel"]: c for c in doc["channels"]}
-    assert rows["slider1"]["rate_hz"] == pytest.approx(1000, rel=0.05)
+    for ch in ("slider1", "slider6", "phi", "alpha", "lvdt_analog"):
+        assert rows[ch]["rate_hz"] == pytest.approx(1000, abs=0.5), rows[ch]
+    assert rows["axis1"]["rate_hz"] == pytest.approx(100, abs=0.5)
     assert rows["lvdt"]["rate_hz"] == pytest.approx(50, rel=0.1)
     assert isinstance(rows["lvdt"]["raw"], str) and rows["lvdt"]["raw"][0] in "+-"
 
