@@ -107,10 +107,11 @@ def run_command(call: Callable[[], int], *, verbose: int = 0) -> int:
         if exc.errno == errno.EPIPE:
             _silence_stdout()
             return EXIT_OK
-        where = exc.filename if exc.filename is not None else "standard output"
         if exc.filename is None:
             _silence_stdout()
-        emit(f"{where}: cannot write: {exc.strerror or exc}")
+            emit(f"standard output: cannot write: {exc.strerror or exc}")
+        else:  # a file the command read or wrote
+            emit(f"{exc.filename}: {exc.strerror or exc}")
         return EXIT_BAD_INPUT
     except Exception as exc:
         emit(
