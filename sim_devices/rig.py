@@ -170,6 +170,8 @@ class SimRig:
         self.meter_lines: list[tuple[int, str]] = []
         self.skipped = 0.0
         self._warned_at = -math.inf
+        self.truth_log: dict[int, tuple[np.ndarray, float, tuple[float, float, float]]] | None
+        self.truth_log, self._truth_keep = None, 0
 
     # -- commands ------------------------------------------------------------------------------
     def on_frame(self, msg: can.Message, t_clock: float, t_host: float) -> None:
@@ -334,6 +336,9 @@ class SimRig:
         k = self.ticks
         if k % self._div["pose"] == 0:
             self._update_pose()
+        if self.truth_log is not None:
+            self.truth_log[k] = (self.sliders(), float(self.pose[5]), self._readings)
+            self.truth_log.pop(k - self._truth_keep, None)
         if k % self._div["encoder"] == 0:
             self._encoder_frames(out)
         if k % self._div["rotary"] == 0:
@@ -442,6 +447,12 @@ class SimRig:
         """The rig's time that corresponds to the clock's now (the rig's own `t` may lag it by
         the ticks it has not caught up with yet)."""
         return self.clock.now() - self._start
+
+    def keep_truth(self, ticks: int) -> None:
+        """From now on keep, for the last `ticks` ticks, what the sensors were measuring at each:
+        `truth_log[tick] = (sliders, phi, (L, alpha, beta))` - for tests that compare a reading
+        with the truth at the instant it was taken."""
+        self.truth_log, self._truth_keep = {}, ticks
 
     def inject(self, fault: Fault) -> None:
         """Add a fault while running; start and duration are in rig time (see `now`)."""

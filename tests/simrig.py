@@ -114,6 +114,7 @@ async def simulated_bench(
     nominal = hexaslide()
     truth = true_geometry(nominal, ErrorModel(), np.random.default_rng(cfg.seed))
     rig = SimRig(nominal, truth, cfg, clock, max_lag=math.inf)  # rig time never jumps here
+    rig.keep_truth(round(10 * cfg.rates.tick_hz))
     bus_cfg = bus_config or {"interface": "virtual", "channel": f"test-{next(_ids)}"}
     sim_bus = CanTransport("sim", bus_cfg, clock)
     host_bus = CanTransport("host", bus_cfg, clock)
@@ -182,6 +183,15 @@ def meter_lines_read(bench: Bench) -> collections.Counter[str]:
     if lines and lines[-1] == "partial" and bench.rig.meter_lines[len(lines) - 1][0] == read:
         lines.pop()
     return collections.Counter(lines)
+
+
+def truth_at(bench: Bench, r: Any) -> tuple[np.ndarray, float, tuple[float, float, float]]:
+    """What the rig's sensors measured at the tick a (CAN) reading was taken: (sliders, phi,
+    (L, alpha, beta))."""
+    rig = bench.rig
+    tick = round((r.t_source - rig._start) * rig.cfg.rates.tick_hz)
+    assert rig.truth_log is not None and tick in rig.truth_log, (r, tick, rig.ticks)
+    return rig.truth_log[tick]
 
 
 def samples_until(bench: Bench, t_rig: float) -> dict[tuple[str, str], int]:

@@ -53,6 +53,7 @@ from tests.simrig import (
     rig_sleep,
     samples_until,
     simulated_bench,
+    truth_at,
 )
 
 pytestmark = pytest.mark.slow
@@ -91,25 +92,31 @@ TOL = {
 RATES = {"lvdt": 50, "servo": 100}  # others 1000 Hz
 
 
-def truth_of(bench, device: str, channel: str) -> float:
-    rig = bench.rig
+def truth_of(bench, device: str, r) -> float:
+    """What a reading should have read: the rig's truth at the tick a CAN frame was taken; for
+    the serial meter's lines (no source time), the truth now (the rig must be at rest)."""
+    sliders, phi, (length, alpha, beta) = (
+        (bench.rig.sliders(), bench.rig.pose[5], bench.rig._readings)
+        if device == "lvdt"
+        else truth_at(bench, r)
+    )
     if device in ("sliders", "servo"):
-        return rig.sliders()[int(channel[-1]) - 1]
+        return sliders[int(r.channel[-1]) - 1]
     if device == "rotary":
-        return rig.pose[5]
+        return phi
     if device == "inclinometer":
-        return rig._readings[1 if channel == "alpha" else 2]
-    return rig._readings[0]
+        return alpha if r.channel == "alpha" else beta
+    return length
 
 
-def assert_valid_readings_true(bench, until: float = math.inf) -> int:
-    """Every valid reading (of a rig at rest) lies within its sensor's tolerance of the truth."""
+def assert_valid_readings_true(bench) -> int:
+    """Every valid reading lies within its sensor's tolerance of the truth (`truth_of`)."""
     n = 0
     for dev, rs in bench.readings.items():
         for r in rs:
-            if r.valid and r.t_clock < until:
+            if r.valid:
                 n += 1
-                assert abs(r.value - truth_of(bench, dev, r.channel)) <= TOL[dev], (dev, r)
+                assert abs(r.value - truth_of(bench, dev, r)) <= TOL[dev], (dev, r)
     return n
 
 
@@ -158,7 +165,7 @@ async def test_every_driver_reads_the_simulated_rig(tmp_path, bus) -> None:
             for ch in d.channels:
                 r = d.latest(ch)
                 assert r is not None and r.valid, (name, ch, r)
-                assert abs(r.value - truth_of(bench, name, ch)) <= TOL[name], (name, ch)
+                assert abs(r.value - truth_of(bench, name, r)) <= TOL[name], (name, ch)
         rates, span = await rig_rates(bench, 1.5)
         assert len(rates) == 16  # every CAN channel
         for (name, ch), rate in rates.items():
@@ -196,12 +203,13 @@ async def test_servo_moves_settle_and_counters_follow(tmp_path, bus) -> None:
         settle = max(servo.latest(ch).t_source for ch in servo.channels) - t_cmd
         assert 0.2 < settle < 2.0  # move plus a transient of a few tenths of a second
         await settled(bench, targets)
-        got = np.array([sliders.latest(ch).value for ch in sliders.channels])
-        assert np.max(np.abs(got - targets)) < 80e-6  # ~15 um control error, 4 um counts
-        assert np.max(np.abs(got - bench.rig.sliders())) < 8e-6
+        got = [sliders.latest(ch) for ch in sliders.channels]
+        assert max(abs(r.value - x) for r, x in zip(got, targets, strict=True)) < 80e-6
+        for i, r in enumerate(got):  # ~15 um control error above, 4 um counts here
+            assert abs(r.value - truth_at(bench, r)[0][i]) < 8e-6
         # the device follows the true pose: phi changes with the move and is read true
         phi = bench.drivers["rotary"].latest("phi")
-        assert phi.valid and abs(phi.value - bench.rig.pose[5]) < 6e-5
+        assert phi.valid and abs(phi.value - truth_at(bench, phi)[1]) < 6e-5
 
 
 async def test_counters_unwrap_across_their_wraps(tmp_path, bus) -> None:
@@ -217,10 +225,12 @@ async def test_counters_unwrap_across_their_wraps(tmp_path, bus) -> None:
         bench.drivers["servo"].command(list(start - 0.02))
         await settled(bench, start - 0.02)
         assert all(sliders.latest(ch).raw > 2**32 - 10_000 for ch in sliders.channels)
-        np.testing.assert_allclose(
-            [sliders.latest(ch).value for ch in sliders.channels], bench.rig.sliders(), atol=8e-6
-        )
-        assert abs(rotary.latest("phi").value - bench.rig.pose[5]) < 6e-5
+        # each reading against the truth at the tick it was taken
+        for i, ch in enumerate(sliders.channels):
+            r = sliders.latest(ch)
+            assert abs(r.value - truth_at(bench, r)[0][i]) <= 8e-6, (ch, r)
+        phi = rotary.latest("phi")
+        assert abs(phi.value - truth_at(bench, phi)[1]) < 6e-5
         assert not of(bench.events, SequenceGap) and not of(bench.events, Stale)
 
 
