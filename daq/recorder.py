@@ -17,10 +17,12 @@ or `--force`). A reader can open it at any time with `h5py.File(path, "r", swmr=
 SIGKILL every posture whose `add_posture` returned is intact (h5py's flush is not fsync: the
 fsync at each posture boundary is what survives a power cut as well).
 
-Strings in growing tables are fixed-length (UTF-8, truncated to their declared width): HDF5's
-variable-length strings live in the global heap, which SWMR does not make safe for readers.
-What this does not do: compress, or reopen a file to append after its writer closed it (a
-resumed campaign opens it again with `Recorder.reopen`, which checks the layout).
+Every growing dataset is chunked with HDF5's Fletcher-32 checksum, so a damaged chunk is reported
+when read, never used. Strings in growing tables are fixed-length (UTF-8, truncated to their
+declared width): HDF5's variable-length strings live in the global heap, which SWMR does not
+make safe for readers.
+What this does not do: compress. A resumed campaign continues a file with `Recorder.reopen`,
+which checks the layout and rebuilds the file (see there).
 """
 
 from __future__ import annotations
@@ -108,6 +110,7 @@ class _Table:
                 maxshape=(None, *c.shape),
                 dtype=c.h5dtype(),
                 chunks=(CHUNK_ROWS, *c.shape),
+                fletcher32=True,
             )
             if c.units:
                 ds.attrs["units"] = c.units
