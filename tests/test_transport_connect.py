@@ -167,21 +167,28 @@ def hardware_rig(tmp_path: Path, port: int) -> Path:
 
 @pytest.mark.slow
 def test_probe_of_an_unreachable_rig_ends_in_seconds(tmp_path: Path) -> None:
-    """`daq probe` of a rig whose socketcand daemon is not running: exit 2 in well under 5 s,
-    the retries' warnings and one error line naming the rig file, the transport and the
-    endpoint."""
+    """`daq probe` of a rig whose socketcand daemon is not running: exit 2, the retries'
+    warnings and one error line naming the rig file, the transport and the endpoint. Its time
+    beyond that of a probe that fails before connecting (Python's start and the imports, which
+    a loaded host stretches) is the default policy's 4 attempts and 1.4 s of pauses."""
+
+    def probe(path: Path) -> tuple[subprocess.CompletedProcess[str], float]:
+        t0 = time.monotonic()
+        r = subprocess.run(
+            [sys.executable, "-m", "daq.cli", "probe", str(path)],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        return r, time.monotonic() - t0
+
+    _, start_up = probe(tmp_path / "missing.toml")
     port = closed_port()
     rig = hardware_rig(tmp_path, port)
-    t0 = time.monotonic()
-    r = subprocess.run(
-        [sys.executable, "-m", "daq.cli", "probe", str(rig)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    spent = time.monotonic() - t0
+    r, spent = probe(rig)
     assert r.returncode == 2, r.stderr
-    assert spent < 5.0, spent
+    assert spent - start_up < 2.5, (spent, start_up)
+    assert spent < 5.0 or start_up > 2.5, (spent, start_up)
     lines = r.stderr.strip().splitlines()
     assert 1 <= len(lines) <= 5, lines  # at most one warning a retry, then the error
     last = lines[-1]
@@ -193,8 +200,11 @@ def test_probe_of_an_unreachable_rig_ends_in_seconds(tmp_path: Path) -> None:
 @pytest.mark.slow
 def test_sigint_while_connecting_to_a_silent_peer(tmp_path: Path) -> None:
     """SIGINT during the wait for a greeting that never comes ends the command within 1 s."""
-    with silent_listener() as port:
-        rig = hardware_rig(tmp_path, port)
+    with socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        server.listen(4)
+        server.settimeout(60)
+        rig = hardware_rig(tmp_path, server.getsockname()[1])
         child = subprocess.Popen(
             [sys.executable, "-m", "daq.cli", "probe", str(rig)],
             stdout=subprocess.DEVNULL,
@@ -202,12 +212,14 @@ def test_sigint_while_connecting_to_a_silent_peer(tmp_path: Path) -> None:
             text=True,
         )
         try:
-            time.sleep(1.5)  # python starts, the rig file loads, the open waits for `< hi >`
+            peer, _ = server.accept()  # the command is connected, waiting for `< hi >`
+            time.sleep(0.2)
             assert child.poll() is None, child.stderr.read() if child.stderr else ""
             t0 = time.monotonic()
             child.send_signal(signal.SIGINT)
             rc = child.wait(5)
             spent = time.monotonic() - t0
+            peer.close()
         finally:
             if child.poll() is None:
                 child.kill()
