@@ -3,9 +3,11 @@ frames, servo axes taking commands, and the LVDT panel meter on a pty.
 
 Time advances in ticks of the rig's clock (1 kHz by default); when the host is late the rig
 catches up, producing every frame that was due, so streams keep their rates and sequence numbers
-over any span. The servo axes and the counters advance every tick; the true pose (forward
-kinematics of the true robot) and the device's readings follow at `pose_hz` (250 Hz): while the
-robot moves they lag by at most 4 ms, at rest they are exact. Frames are encoded through the
+over any span, and every frame carries the host's wall time of its tick (as a CAN interface
+stamps what it receives), so a driver can tell when a late frame was taken. The servo axes and
+the counters advance every tick; the true pose (forward kinematics of the true robot) and the
+device's readings follow at `pose_hz` (250 Hz): while the robot moves they lag by at most 4 ms,
+at rest they are exact. Frames are encoded through the
 shared DBC. The true geometry lives here and is never sent anywhere.
 
 Not simulated: CAN arbitration, bus load limits and error frames (a virtual or socketcand bus
