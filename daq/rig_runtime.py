@@ -177,7 +177,7 @@ async def connect(
             else:
                 assert isinstance(t, SerialTransportSpec)
                 port = endpoints["serial"] if endpoints else t.port
-                if not os.path.exists(port):
+                if not os.path.lexists(port):  # a wrong path is bad input: no retries
                     raise InputError(str(rig.path), f"{key}.port", f"{port} does not exist")
                 tr = SerialTransport(name, port, clock, baudrate=t.baudrate)
                 key = f"{key}.port"
