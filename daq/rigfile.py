@@ -20,26 +20,6 @@ from daq.schema import Strict, input_error
 PositiveFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 NonNegativeFloat = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
 
-# which fault kinds the simulator can apply to which target, and the channels of each target
-FAULT_TARGETS: dict[str, tuple[str, ...]] = {
-    "drop": ("encoder", "rotary", "adc", "servo"),
-    "stuck": ("encoder", "rotary", "adc"),
-    "noise": ("encoder", "rotary", "adc", "meter"),
-    "garble": ("meter",),
-    "partial": ("meter",),
-    "disconnect": ("encoder", "rotary", "adc", "servo", "meter"),
-    "silence": ("bus",),
-    "servo": ("servo",),
-}
-TARGET_CHANNELS: dict[str, int] = {
-    "encoder": 6,
-    "rotary": 1,
-    "adc": 3,
-    "servo": 6,
-    "meter": 1,
-    "bus": 0,
-}
-
 
 class CanTransportSpec(Strict):
     kind: Literal["can"] = "can"
@@ -103,23 +83,37 @@ class NoiseSpec(Strict):
 
 
 class FaultSpec(Strict):
-    kind: Literal["drop", "stuck", "noise", "garble", "partial", "disconnect", "silence", "servo"]
+    kind: Literal[
+        "drop",
+        "stuck",
+        "noise",
+        "garble",
+        "partial",
+        "disconnect",
+        "silence",
+        "servo",
+        "duplicate",
+        "offset",
+    ]
     target: Literal["encoder", "rotary", "adc", "servo", "meter", "bus"]
     channel: Annotated[int, Field(ge=0)] | None = None
     start: NonNegativeFloat = 0.0
     duration: Annotated[float, Field(gt=0.0)] = math.inf
     probability: Annotated[float, Field(gt=0.0, le=1.0)] = 1.0
-    magnitude: NonNegativeFloat = 0.0
+    magnitude: Annotated[float, Field(allow_inf_nan=False)] = 0.0
 
     @model_validator(mode="after")
     def _applicable(self) -> FaultSpec:
-        targets = FAULT_TARGETS[self.kind]
+        from daq.simulated import fault_targets
+
+        targets_of, channels = fault_targets()
+        targets = targets_of[self.kind]
         if self.target not in targets:
             raise ValueError(
                 f"target: a {self.kind} fault cannot act on {self.target!r} "
                 f"(it acts on: {', '.join(targets)})"
             )
-        n = TARGET_CHANNELS[self.target]
+        n = channels[self.target]
         if self.channel is not None and self.channel >= n:
             raise ValueError(
                 f"channel: {self.target} has "
@@ -130,6 +124,8 @@ class FaultSpec(Strict):
             raise ValueError("duration: must be a positive number of clock seconds or inf")
         if self.kind == "noise" and self.magnitude <= 0.0:
             raise ValueError("magnitude: a noise fault needs magnitude > 0 (SI units)")
+        if self.kind == "offset" and self.magnitude == 0.0:
+            raise ValueError("magnitude: an offset fault needs a magnitude other than 0 (SI units)")
         return self
 
 

@@ -42,6 +42,13 @@ def synthesize_run(
     return {"n_postures": n_postures, "n_valid": int(np.sum(camp.valid)), "seed": seed}
 
 
+def fault_targets() -> tuple[dict[str, tuple[str, ...]], dict[str, int]]:
+    """Which targets each fault kind of the simulator acts on, and each target's channel count."""
+    from sim_devices.faults import CHANNELS, TARGETS_OF
+
+    return dict(TARGETS_OF), dict(CHANNELS)
+
+
 def truth_text(rig: Any) -> str | None:
     """The true geometry TOML of a simulated rig (None for hardware): what its simulator builds
     from the rig file's seed and error preset, for the run file's `/sim/truth`."""

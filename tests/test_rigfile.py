@@ -200,8 +200,9 @@ def test_faults_need_a_target_they_can_act_on(
 
 
 def test_every_applicable_fault_is_accepted(tmp_path: Path) -> None:
-    from daq.rigfile import FAULT_TARGETS
+    from daq.simulated import fault_targets
 
+    FAULT_TARGETS, _ = fault_targets()
     faults = "".join(
         f'\n[[sim.faults]]\nkind = "{kind}"\ntarget = "{target}"\nmagnitude = 1e-3\n'
         for kind, targets in FAULT_TARGETS.items()
