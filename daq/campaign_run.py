@@ -27,6 +27,7 @@ import numpy as np
 
 from calib import InputError
 from daq import __version__
+from daq.boundary import CommandFaultError
 from daq.campaign import Campaign
 from daq.fault_policy import FaultPolicy, Rule
 from daq.recorder import Column, Layout, Recorder, can_columns, event_columns, serial_columns
@@ -208,11 +209,14 @@ async def execute(
         moves = moves_of(plan)
         if done < len(plan):
             # a resumed run first travels straight to where the remaining postures begin
-            if resume and done > 0:
-                await runtime.travel(_direct(runtime, moves[done]))
+            if resume and done > 0 and not await runtime.travel(_direct(runtime, moves[done])):
+                raise CommandFaultError(
+                    f"resuming: the axes did not reach posture {done + 1} (data kept)"
+                )
             await runtime.run(moves[done : len(plan)])
         for home in moves[len(plan) :]:
-            await runtime.travel(home)
+            if not await runtime.travel(home):
+                log.warning("the axes did not report in position at home; every posture is kept")
         rec.set_attr("state", "complete")
         return Outcome(
             out, len(plan), runtime.progress, conn.clock.now() - clock0, time.monotonic() - wall0

@@ -476,14 +476,23 @@ class CampaignRuntime:
         if self.on_progress:
             self.on_progress(self.progress)
 
-    async def travel(self, move: Move) -> None:
-        """A move without a measurement (home at the end, to the next posture on resume)."""
+    async def travel(self, move: Move, *, attempts: int = 3) -> bool:
+        """A move without a measurement (home at the end, to the next posture on resume).
+
+        An axis that does not report in position is commanded to the move's end again, up to
+        `attempts` times in all; returns whether the axes arrived (if not, an `InPositionTimeout`
+        event says so and the caller decides). A guard stop is a fault (CommandFaultError).
+        """
         self._posture = move.index
         stopped = await self._move(move)
         if stopped:
             raise CommandFaultError(f"move {move.index + 1}: the guard stopped it ({stopped})")
-        if not await self._until(self.servo.in_position, self.opt.in_position_timeout_s):
-            raise CommandFaultError(f"move {move.index + 1}: the axes did not reach position")
+        for attempt in range(attempts):
+            if await self._until(self.servo.in_position, self.opt.in_position_timeout_s):
+                return True
+            self.event("InPositionTimeout", "runtime", f"move {move.index + 1}, try {attempt + 1}")
+            self.servo.command(list(move.sliders[-1]), clear_fault=bool(self.servo.faults()))
+        return False
 
     async def run(self, moves: Sequence[Move]) -> Progress:
         """Measure every move in order; returns the final progress."""
