@@ -373,7 +373,12 @@ class CampaignRuntime:
         while True:
             t_start = self.clock.now()
             kinds: list[str] = []
-            stopped = await self._move(move) if attempt == 0 or not self._at(move) else None
+            stopped = None
+            if attempt == 0:
+                stopped = await self._move(move)
+            elif not self._at(move):
+                # a retry starts near the move's end: command the end, not the move again
+                self.servo.command([float(x) for x in move.sliders[-1]])
             if stopped:
                 kinds.append(stopped)
             elif not await self._until(self.servo.in_position, self.opt.in_position_timeout_s):
