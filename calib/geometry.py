@@ -236,13 +236,6 @@ class Geometry:
         out += [f"{k} = {_toml_value(v)}" for k, v in doc["device"].items()]
         return "\n".join(out) + "\n"
 
-    def save(self, path: str | Path) -> None:
-        """Write the geometry TOML atomically (a temporary file renamed into place)."""
-        path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(self.dumps(), encoding="utf-8")
-        tmp.replace(path)
-
     def allclose(self, other: Geometry, atol: float = 1e-12) -> bool:
         """True when every parameter of the two geometries agrees within atol."""
         return bool(

@@ -4,8 +4,9 @@
 on stderr, `daq: error: FILE: KEY: what is wrong, what was expected`:
 
 - `InputError` (bad input, a refused output, a usage error): exit 2, its message;
-- `CommandFaultError` (a fault stopped the command, data kept) or a `TransportError` (a device
-  that cannot be reached or went away): exit 3, its message;
+- `CommandFaultError` (a fault stopped the command, data kept) or a `TransportError` that
+  escaped (a device lost while in use): exit 3, its message; a transport that cannot be opened
+  is told as an `InputError` by the code that opens it (nothing was acquired: exit 2);
 - SIGINT (`KeyboardInterrupt`) or SIGTERM (`Terminated`): exit 130, `interrupted`;
 - `BrokenPipeError` (stdout closed early by `head` or `less`): exit 0, no line;
 - `MemoryError`: exit 2, not enough memory for the request;

@@ -418,6 +418,10 @@ def _resolve(doc: dict[str, Any], path: Path, overrides: tuple[Override, ...]) -
         pfile = read_postures(base / p.file)
         inputs.append(base / p.file)
         n = len(pfile.poses)
+        if n > MAX_POSTURES:
+            raise InputError(
+                str(base / p.file), "", f"holds {n} postures, more than {MAX_POSTURES}"
+            )
         if p.count is not None and p.count != n:
             raise InputError(
                 str(path),

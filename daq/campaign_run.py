@@ -30,6 +30,7 @@ from daq import __version__
 from daq.boundary import CommandFaultError
 from daq.campaign import Campaign
 from daq.fault_policy import FaultPolicy, Rule
+from daq.hdf5_guard import call_with_deadline
 from daq.recorder import Column, Layout, Recorder, can_columns, event_columns, serial_columns
 from daq.runtime import (
     POSTURE_COLUMNS,
@@ -103,7 +104,6 @@ def runtime_options(campaign: Campaign) -> RuntimeOptions:
         lvdt_limit=g.lvdt_range - 0.25 * w.lvdt_margin,
         tilt_limit=math.radians(w.tilt_limit_deg + 2.0),
     )
-    assert s.acquire.duration is not None
     return RuntimeOptions(
         settle=Settle(
             mode=s.settle.mode,
@@ -112,7 +112,7 @@ def runtime_options(campaign: Campaign) -> RuntimeOptions:
             timeout_s=s.settle.timeout,
             delay_s=s.settle.delay,
         ),
-        acquire_s=s.acquire.duration,
+        acquire_s=campaign.acquire_duration,
         policy=policy,
         guard=guard,
     )
@@ -209,7 +209,7 @@ async def execute(
         moves = moves_of(plan)
         if done < len(plan):
             # a resumed run first travels straight to where the remaining postures begin
-            if resume and done > 0 and not await runtime.travel(_direct(runtime, moves[done])):
+            if resume and done > 0 and not await runtime.travel(_direct(plan, done)):
                 raise CommandFaultError(
                     f"resuming: the axes did not reach posture {done + 1} (data kept)"
                 )
@@ -243,14 +243,22 @@ def _set(rec: Recorder, key: str, value: Any) -> None:
         log.warning("could not set %s on the run file", key)
 
 
-def _direct(runtime: CampaignRuntime, move: Move) -> Move:
-    """A move from where the sliders are to the start of `move`'s last setpoint, for a resumed
-    run: one setpoint at the end; the servo controllers limit its speed and acceleration."""
-    return Move(move.index, move.pose_cmd, np.array([0.0]), move.sliders[-1:])
+def _direct(plan: Plan, done: int) -> Move:
+    """For a resumed run: back to the posture before the next one (where its planned move
+    starts), from wherever the killed run left the axes on that move: one setpoint, whose speed
+    and acceleration the servo controllers limit. Not checked against the subspace: the axes are
+    on (or at the start of) the planned move, whose every setpoint was checked."""
+    q = plan.sliders[done - 1]
+    return Move(done - 1, plan.poses[done - 1], np.array([0.0]), q[None])
 
 
 def recorded_plan(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The plan a run file recorded: poses (N, 6), setpoint move indices and sliders."""
+    """The plan a run file recorded: poses (N, 6), setpoint move indices and sliders (read with
+    the deadline of `daq.hdf5_guard`)."""
+    return call_with_deadline(_recorded_plan, path)
+
+
+def _recorded_plan(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     with h5py.File(path, "r", swmr=True, libver=("v110", "v114")) as f:
         try:
             return (
@@ -263,7 +271,12 @@ def recorded_plan(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def recorded_text(path: Path, key: str) -> str:
-    """A scalar string a run file recorded (`campaign`, `rig`)."""
+    """A scalar string a run file recorded (`campaign`, `rig`), read with the deadline of
+    `daq.hdf5_guard`."""
+    return call_with_deadline(_recorded_text, path, key)
+
+
+def _recorded_text(path: Path, key: str) -> str:
     with h5py.File(path, "r", swmr=True, libver=("v110", "v114")) as f:
         if key not in f or f[key].shape != ():
             raise InputError(str(path), "/" + key, "missing: not a run file of daq run")

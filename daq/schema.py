@@ -9,6 +9,7 @@ are dropped.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -23,14 +24,22 @@ class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+_TYPE_TAGS = {"str", "int", "float", "bool", "dict", "list", "none", "literal"}
+
+
 def dotted_key(loc: tuple[Any, ...]) -> str:
     """`("devices", "lvdt", "settings")` -> `devices.lvdt.settings`; list items count from 1."""
     out = ""
     for part in loc:
         if isinstance(part, int):
             out += f"[{part + 1}]"
-        elif str(part).endswith("Spec") or str(part).startswith("function-"):
-            continue  # a union member's model name or a validator's name: pydantic internals
+        elif (
+            str(part).endswith("Spec")
+            or str(part).startswith("function-")
+            or str(part) in _TYPE_TAGS
+            or str(part).startswith(("dict[", "list[", "tuple["))
+        ):
+            continue  # a union member's type or model name, a validator's name: pydantic's
         else:
             out += ("." if out else "") + str(part)
     return out
@@ -51,6 +60,8 @@ def describe(exc: ValidationError, prefix: str = "") -> tuple[str, str]:
     key = dotted_key(tuple(err["loc"]))
     msg = str(err["msg"]).removeprefix("Value error, ").removeprefix("Assertion failed, ")
     head, sep, rest = msg.partition(": ")
+    msg = re.sub(r"a valid dictionary or instance of \w+", "a table", msg)
+    msg = msg.replace("Input should be a valid dictionary", "Input should be a table")
     if sep and " " not in head and head.split(".")[0].split("[")[0].isidentifier():
         key, msg = (f"{key}.{head}" if key else head), rest
     if err["type"] == "extra_forbidden":

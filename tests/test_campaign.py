@@ -109,7 +109,7 @@ def test_overrides_are_read_as_toml_else_text(tmp_path: Path) -> None:
             "no posture for the second stage",
         ),
         ('rig = "rig.toml"\n', ("rig.sim.speed=-1",), "sim.speed", "set by --set rig.sim.speed"),
-        ('rig = "rig.toml"\n', ("postures=3",), "postures", "valid dictionary"),
+        ('rig = "rig.toml"\n', ("postures=3",), "postures", "should be a table"),
     ],
 )
 def test_bad_campaigns_are_one_line(

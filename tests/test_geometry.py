@@ -28,7 +28,7 @@ def test_example_is_the_default_rig(rig: Geometry) -> None:
 def test_round_trip_is_exact(tmp_path, rig: Geometry) -> None:
     p = tmp_path / "g.toml"
     changed = rig.replace(L0=0.5123456789, gamma=math.radians(89.87))
-    changed.save(p)
+    p.write_text(changed.dumps(), encoding="utf-8")
     again = Geometry.load(p)
     assert again.allclose(changed, atol=0.0)
     np.testing.assert_array_equal(again.stroke, changed.stroke)
