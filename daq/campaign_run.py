@@ -15,8 +15,10 @@ identification at the end (the command does it on the closed file), progress dis
 from __future__ import annotations
 
 import dataclasses
+import fcntl
 import logging
 import math
+import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -180,6 +182,7 @@ async def execute(
     from daq.simulated import truth_text
 
     conn = await connect(campaign.rig)
+    locks: list[int] = []
     rec: Recorder | None = None
     runtime: CampaignRuntime | None = None
     wall0, clock0 = time.monotonic(), conn.clock.now()
@@ -233,7 +236,26 @@ async def execute(
             clock = conn.clock.now() - clock0
             _set(rec, "clock_ratio", clock / wall if wall > 0 else math.nan)
             rec.close()
+        for fd in locks:
+            os.close(fd)
         await conn.close()
+
+
+def lock_run_file(path: Path) -> int:
+    """Take an exclusive POSIX record lock on a run file for as long as this run writes it;
+    returns the descriptor to close. A file another `daq run` holds is refused (exit 2): two
+    writers would lose postures, and on hardware two processes would command one robot.
+    (POSIX record locks are independent of the flock locks HDF5 takes itself.)"""
+    try:
+        fd = os.open(path, os.O_RDWR)
+    except OSError as exc:
+        raise InputError(str(path), "", f"cannot be locked: {exc.strerror or exc}") from None
+    try:
+        fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        raise InputError(str(path), "", "is being written by another daq run") from None
+    return fd
 
 
 def _set(rec: Recorder, key: str, value: Any) -> None:

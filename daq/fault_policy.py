@@ -5,7 +5,8 @@ NoiseBurst, ParseError, DeviceFault, TransportDown) and the runtime's own (Guard
 guard stopped a move near a limit; InPositionTimeout; SettleTimeout). Actions: `retry` the
 posture up to `retries` times (then `then`: skip or abort), `skip` it (recorded as not valid),
 `pause` (hold the motion until every channel is healthy again, at most `pause_timeout_s`, then
-retry), `abort` the campaign (exit status 3, data kept, resumable).
+retry; pauses count against `retries` like retries do), `abort` the campaign (exit status 3,
+data kept, resumable; the aborted posture is not recorded, so a resumed run measures it).
 """
 
 from __future__ import annotations
@@ -61,8 +62,8 @@ class FaultPolicy:
         for kind in kinds:
             r = self.rule(kind)
             action: Action = r.action
-            if action == "retry" and attempt >= r.retries:
-                action = r.then
+            if action in ("retry", "pause") and attempt >= r.retries:
+                action = r.then  # a pause retries too, and is bounded the same way
             if order[action] > order[worst]:
                 worst = action
         return worst

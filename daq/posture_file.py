@@ -62,16 +62,18 @@ def read_postures(path: str | Path) -> PostureFile:
     rows: list[list[float]] = []
     lines: list[int] = []
     cols: list[int] | None = None
+    width = 0
     for lineno, raw in enumerate(io.StringIO(text), start=1):
         if not raw.strip() or raw.lstrip().startswith("#"):
             continue
         cells = next(csv.reader([raw]))
         if cols is None:
             cols = _columns(cells, path, lineno)
+            width = len(cells)
             continue
         where = f"row {len(rows) + 1} (line {lineno})"
-        if len(cells) <= max(cols):
-            raise InputError(str(path), where, f"has {len(cells)} columns, the header more")
+        if len(cells) != width:
+            raise InputError(str(path), where, f"has {len(cells)} columns, the header {width}")
         values = []
         for name, i in zip(COLUMNS, cols, strict=True):
             try:

@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from daq.acquire import ChannelStats, ChannelWindow, all_stable, window_stats
+from daq.acquire import ChannelStats, ChannelWindow, all_stable, reading_time, window_stats
 from daq.boundary import CommandFaultError
 from daq.fault_policy import FaultPolicy
 from daq.recorder import Column, Recorder
@@ -129,6 +129,7 @@ class RuntimeOptions:
     guard: Guard
     in_position_timeout_s: float = 10.0
     poll_s: float = 0.01
+    judge_delay_s: float = 0.1  # clock s after a window before it is judged
 
 
 POSTURE_COLUMNS = [
@@ -352,18 +353,38 @@ class CampaignRuntime:
         return (None if ok else "SettleTimeout"), self.clock.now() - t0
 
     def _window_faults(self, t0: float, t1: float) -> list[str]:
-        kinds = [
+        """Kinds of the health events that concern [t0, t1]: by the source time of the sample
+        that revealed them where there is one (a Stale proven by a later frame, a gap seen at
+        the next frame), else by when they were detected."""
+        return [
             ev.kind
             for ev in self.events
-            if not isinstance(ev, Recovered) and t0 <= ev.t_clock <= t1
+            if not isinstance(ev, Recovered)
+            and t0 <= (ev.t_source if ev.t_source is not None else ev.t_clock) <= t1
         ]
-        return kinds
+
+    @staticmethod
+    def _frozen(stats: Mapping[str, ChannelStats]) -> list[str]:
+        """Inclinometer axes whose readings did not move at all over the window: their noise
+        (10 urad against a 15 urad ADC step) moves the code at rest, so a flat window is a stuck
+        channel, told before the driver's StuckValue (200 samples) could fire."""
+        return [
+            f"Frozen:{name}"
+            for name in ("alpha", "beta")
+            if name in stats and stats[name].count >= 20 and stats[name].std == 0.0
+        ]
 
     async def _acquire(self) -> tuple[dict[str, ChannelStats], float, float]:
         t0 = self.clock.now()
         await self.clock.sleep(self.opt.acquire_s)
         t1 = self.clock.now()
-        stats = {name: window_stats(w.since(t0)) for name, w in self.windows.items()}
+        stats = {
+            name: window_stats(r for r in w.since(t0) if reading_time(r) <= t1)
+            for name, w in self.windows.items()
+        }
+        # events about the window can be detected after it (a Stale proven by a later frame):
+        # wait the drivers' detection latency before the window is judged
+        await self.clock.sleep(self.opt.judge_delay_s)
         return stats, t0, t1
 
     async def posture(self, move: Move) -> bool:
@@ -394,18 +415,18 @@ class CampaignRuntime:
                 kinds += [
                     f"Invalid:{name}" for name, st in stats.items() if st.invalid or st.count == 0
                 ]
+                kinds += self._frozen(stats)
             if not kinds:
                 self._record(move, stats, settle_s, attempt, "ok", valid=True)
                 return True
-            fault_kinds = [
-                k.split(":")[0] if not k.startswith("Invalid") else "Stale" for k in kinds
-            ]
+            invented = {"Invalid": "Stale", "Frozen": "StuckValue"}
+            fault_kinds = [invented.get(k.split(":")[0], k.split(":")[0]) for k in kinds]
             self.progress.faults.update(set(fault_kinds))
             action = self.opt.policy.decide(fault_kinds, attempt)
             detail = ",".join(sorted(set(kinds)))
             self.event("fault", "runtime", f"{detail}: {action}")
             if action == "abort":
-                self._record(move, stats, settle_s, attempt, f"abort:{detail}", valid=False)
+                # no row: the posture was not completed, and a resumed run measures it
                 raise CommandFaultError(
                     f"posture {move.index + 1}: {detail}; the fault policy aborts the campaign "
                     "(data kept: resume with daq run --resume)"
@@ -418,7 +439,6 @@ class CampaignRuntime:
                 healthy = await self._until(self._healthy, self.opt.policy.pause_timeout_s)
                 self.event("resume", "runtime", "healthy" if healthy else "pause timed out")
                 if not healthy:
-                    self._record(move, stats, settle_s, attempt, f"abort:{detail}", valid=False)
                     raise CommandFaultError(
                         f"posture {move.index + 1}: {detail}; the rig did not recover within "
                         f"{self.opt.policy.pause_timeout_s:g} s (data kept)"

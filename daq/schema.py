@@ -21,7 +21,7 @@ from calib import InputError
 class Strict(BaseModel):
     """A configuration table: unknown keys are errors, values are immutable once validated."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
 _TYPE_TAGS = {"str", "int", "float", "bool", "dict", "list", "none", "literal"}
