@@ -49,16 +49,19 @@ def fault_targets() -> tuple[dict[str, tuple[str, ...]], dict[str, int]]:
     return dict(TARGETS_OF), dict(CHANNELS)
 
 
-def truth_text(rig: Any) -> str | None:
-    """The true geometry TOML of a simulated rig (None for hardware): what its simulator builds
-    from the rig file's seed and error preset, for the run file's `/sim/truth`."""
-    if rig.spec.backend == "hardware":
-        return None
+def true_rig(rig: Any) -> Geometry:
+    """The true geometry of a rig file's simulator: the nominal with the errors of its preset,
+    drawn from its seed (every simulator of the same rig file builds the same one)."""
     from sim_devices import ErrorModel, true_geometry
 
     s = rig.spec.sim
     model = ErrorModel() if s.errors == "table1" else ErrorModel.none()
-    return true_geometry(rig.nominal, model, np.random.default_rng(s.seed)).dumps()
+    return true_geometry(rig.nominal, model, np.random.default_rng(s.seed))
+
+
+def truth_text(rig: Any) -> str | None:
+    """The true geometry TOML of a simulated rig (None for hardware), for `/sim/truth`."""
+    return None if rig.spec.backend == "hardware" else true_rig(rig).dumps()
 
 
 # -- the simulated rig behind a rig file --------------------------------------------------------
@@ -113,16 +116,11 @@ class InProcessSim:
     """A simulated rig running as a task of this process, on a python-can virtual bus."""
 
     def __init__(self, rig: Any, clock: Any, workdir: Path) -> None:
-        import numpy as np
-
         from drivers.can_transport import CanTransport
-        from sim_devices import ErrorModel, true_geometry
         from sim_devices.pty_meter import PtyPort
         from sim_devices.rig import SimRig
 
-        s = rig.spec.sim
-        model = ErrorModel() if s.errors == "table1" else ErrorModel.none()
-        truth = true_geometry(rig.nominal, model, np.random.default_rng(s.seed))
+        truth = true_rig(rig)
         self.rig = SimRig(rig.nominal, truth, sim_config(rig), clock)
         self.channel = f"hexdaq-sim-{os.getpid()}-{id(self)}"
         self.bus = CanTransport("sim-bus", {"interface": "virtual", "channel": self.channel}, clock)
@@ -156,18 +154,14 @@ class InProcessSim:
 async def serve(rig: Any, endpoints_path: Path, *, ready: asyncio.Event | None = None) -> None:
     """`daq sim serve`: the simulated rig in this process behind a socketcand hub on 127.0.0.1 and
     a pty, named in an endpoints file (JSON) written once both are up, removed on exit."""
-    import numpy as np
-
     from drivers.clock import ScaledClock
-    from sim_devices import ErrorModel, true_geometry
     from sim_devices.pty_meter import PtyPort
     from sim_devices.rig import SimRig, run_forever
     from sim_devices.socketcand_hub import SocketcandHub
 
     s = rig.spec.sim
     clock = ScaledClock(s.speed)
-    model = ErrorModel() if s.errors == "table1" else ErrorModel.none()
-    truth = true_geometry(rig.nominal, model, np.random.default_rng(s.seed))
+    truth = true_rig(rig)
     sim = SimRig(rig.nominal, truth, sim_config(rig), clock)
     hub = SocketcandHub("127.0.0.1", 0)
     await hub.start()
