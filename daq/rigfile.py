@@ -83,18 +83,7 @@ class NoiseSpec(Strict):
 
 
 class FaultSpec(Strict):
-    kind: Literal[
-        "drop",
-        "stuck",
-        "noise",
-        "garble",
-        "partial",
-        "disconnect",
-        "silence",
-        "servo",
-        "duplicate",
-        "offset",
-    ]
+    kind: str  # one of the simulator's fault kinds (`daq.simulated.fault_targets`)
     target: Literal["encoder", "rotary", "adc", "servo", "meter", "bus"]
     channel: Annotated[int, Field(ge=0)] | None = None
     start: NonNegativeFloat = 0.0
@@ -107,6 +96,10 @@ class FaultSpec(Strict):
         from daq.simulated import fault_targets
 
         targets_of, channels = fault_targets()
+        if self.kind not in targets_of:
+            raise ValueError(
+                f"kind: unknown fault kind {self.kind!r} (one of: {', '.join(targets_of)})"
+            )
         targets = targets_of[self.kind]
         if self.target not in targets:
             raise ValueError(
