@@ -81,6 +81,19 @@ async def _end_child(child: subprocess.Popen[bytes], grace: float = 5.0) -> None
             child.wait(1.0)
 
 
+def _die_with_parent() -> None:
+    """In the child, before exec: have the kernel send SIGTERM when the parent dies (Linux), so a
+    `daq run` killed with SIGKILL leaves no simulator behind. Elsewhere, nothing is done."""
+    import ctypes
+    import signal
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 async def _spawn_serve(
     rig: Rig, workdir: Path, timeout: float = 30.0
 ) -> tuple[subprocess.Popen[bytes], dict[str, Any]]:
@@ -97,6 +110,7 @@ async def _spawn_serve(
             str(endpoints),
         ],
         stdin=subprocess.DEVNULL,
+        preexec_fn=_die_with_parent,
     )
     loop = asyncio.get_running_loop()
     deadline = loop.time() + timeout

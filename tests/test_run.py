@@ -183,3 +183,45 @@ def test_bad_runs_are_refused_and_nothing_is_written(tmp_path: Path) -> None:
         "synth.h5",
     ]
     assert os.path.getsize(existing) == len(b"not yours")
+
+
+def _children(pid: int) -> list[int]:
+    out: list[int] = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        text = (task / "children").read_text().split()
+        out += [int(c) for c in text]
+    return out
+
+
+def test_a_simulator_child_dies_with_its_parent(tmp_path: Path) -> None:
+    rig = (
+        (ROOT / "examples" / "rig.toml")
+        .read_text()
+        .replace('backend = "sim"', 'backend = "sim-process"')
+    )
+    (tmp_path / "rig.toml").write_text(rig)
+    shutil.copy(EXAMPLE, tmp_path / "hexaslide.toml")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "daq.cli", "probe", "rig.toml", "--seconds", "60"],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        t_end = time.monotonic() + 60
+        kids: list[int] = []
+        while not kids and time.monotonic() < t_end:
+            time.sleep(0.1)
+            kids = _children(proc.pid)
+        assert kids, "no simulator child started"
+        time.sleep(1.0)  # let it get going
+    finally:
+        proc.kill()
+        proc.wait(10)
+    t_end = time.monotonic() + 10
+    while time.monotonic() < t_end and any(Path(f"/proc/{k}").exists() for k in kids):
+        time.sleep(0.1)
+    alive = [k for k in kids if Path(f"/proc/{k}").exists()]
+    for k in alive:  # do not leave it behind if the test fails
+        os.kill(k, signal.SIGKILL)
+    assert not alive, "the simulator outlived its parent"
