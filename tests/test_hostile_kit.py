@@ -22,17 +22,20 @@ tests (`tests.test_hostile_signals`) use real or forked processes.
 
 Size of the corpus by command and by kind (`corpus_table()`, kept true by
 `test_corpus_table_is_documented`); kinds: geometry TOML, rig TOML, run file (HDF5), endpoints
-JSON, hostile path, argument, pipe or stdout, signal during work or a write:
+JSON, hostile path, argument, pipe or stdout, signal during work or a write, campaign TOML,
+posture CSV, in that order in the table (`check` and `run` cases: `tests.test_hostile_campaign`):
 
-| command   | geometry | rig   | run   | endpoints | path  | argument | pipe  | signal | total |
-|-----------|----------|-------|-------|-----------|-------|----------|-------|--------|-------|
-| daq       |        0 |     0 |     0 |         0 |     0 |        5 |     0 |      0 |     5 |
-| synth     |      114 |     0 |     0 |         0 |    40 |       16 |     1 |      1 |   172 |
-| identify  |       74 |     0 |   113 |         0 |    77 |       18 |     3 |     32 |   317 |
-| inspect   |        0 |     0 |    83 |         0 |    14 |        3 |     3 |      0 |   103 |
-| probe     |       16 |    51 |     0 |        21 |    13 |        8 |     1 |      1 |   111 |
-| sim serve |       16 |    49 |     0 |         0 |    42 |        3 |     0 |      5 |   115 |
-| total     |      220 |   100 |   196 |        21 |   186 |       53 |     8 |     39 |   823 |
+| command   | geom | rig  | run  | endp | path | arg  | pipe | sig  | camp | post | total |
+|-----------|------|------|------|------|------|------|------|------|------|------|-------|
+| daq       |    0 |    0 |    0 |    0 |    0 |    5 |    0 |    0 |    0 |    0 |     5 |
+| synth     |  114 |    0 |    0 |    0 |   40 |   16 |    1 |    1 |    0 |    0 |   172 |
+| identify  |   74 |    0 |  113 |    0 |   77 |   18 |    3 |   32 |    0 |    0 |   317 |
+| inspect   |    0 |    0 |   83 |    0 |   14 |    3 |    3 |    0 |    0 |    0 |   103 |
+| probe     |   16 |   51 |    0 |   21 |   13 |    8 |    1 |    1 |    0 |    0 |   111 |
+| sim serve |   16 |   49 |    0 |    0 |   42 |    3 |    0 |    5 |    0 |    0 |   115 |
+| check     |    0 |    0 |    0 |    0 |   22 |   20 |    0 |    0 |   82 |   22 |   146 |
+| run       |    0 |    0 |    7 |    0 |   31 |    9 |    0 |    0 |   24 |    5 |    76 |
+| total     |  220 |  100 |  203 |   21 |  239 |   82 |    8 |   39 |  106 |   27 |  1045 |
 
 `python -m tests.test_hostile_kit` prints the table.
 """
@@ -62,7 +65,7 @@ from tests.conftest import EXAMPLE, ROOT
 
 RIG_EXAMPLE = ROOT / "examples" / "rig.toml"
 
-COMMANDS = ("daq", "synth", "identify", "inspect", "probe", "sim serve")
+COMMANDS = ("daq", "synth", "identify", "inspect", "probe", "sim serve", "check", "run")
 KINDS = (
     "geometry TOML",
     "rig TOML",
@@ -72,6 +75,8 @@ KINDS = (
     "argument",
     "pipe",
     "signal",
+    "campaign TOML",
+    "posture CSV",
 )
 
 # what an error line must never show: tracebacks and the interpreter's or libraries' own words
@@ -490,9 +495,9 @@ def check_case(case: Case, d: Path) -> Outcome:
 def all_cases() -> list[Case]:
     """Every listed case of the corpus (the hypothesis examples, a few separate tests and the
     signal tests are counted from their own constants in `corpus_counts`)."""
-    from tests import test_hostile_inputs, test_hostile_paths
+    from tests import test_hostile_campaign, test_hostile_inputs, test_hostile_paths
 
-    return [*test_hostile_inputs.CASES, *test_hostile_paths.CASES]
+    return [*test_hostile_inputs.CASES, *test_hostile_paths.CASES, *test_hostile_campaign.CASES]
 
 
 def corpus_counts() -> Counter[tuple[str, str]]:
@@ -507,15 +512,16 @@ def corpus_counts() -> Counter[tuple[str, str]]:
     return counts
 
 
-# column heads of the table: geometry TOML, rig TOML, run file (HDF5), endpoints JSON, hostile
-# path, argument, pipe or stdout, signal during work or a write
-HEADS = ("geometry", "rig", "run", "endpoints", "path", "argument", "pipe", "signal")
+# column heads of the table (one per kind, in KINDS order): geometry TOML, rig TOML, run file
+# (HDF5), endpoints JSON, hostile path, argument, pipe or stdout, signal during work or a write,
+# campaign TOML, posture CSV
+HEADS = ("geom", "rig", "run", "endp", "path", "arg", "pipe", "sig", "camp", "post")
 
 
 def corpus_table() -> str:
     counts = corpus_counts()
     heads = ["command", *HEADS, "total"]
-    widths = [max(5, len(h)) for h in heads]
+    widths = [max(4, len(h)) for h in heads]
     widths[0] = 9
 
     def row(cells: Sequence[object]) -> str:
@@ -616,6 +622,10 @@ SAMPLE_FOR_SUBPROCESS = (
     "identify/pipe/head-1",
     "identify/pipe/stdout-on-/dev/full",
     "inspect/path/run-name-not-UTF-8",
+    "check/campaign-TOML/postures.count-string",
+    "check/posture-CSV/far-tilt",
+    "run/path/--out-FIFO",
+    "run/run-file/--resume-zeroed",
 )
 
 
