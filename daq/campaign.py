@@ -406,6 +406,15 @@ def _resolve(doc: dict[str, Any], path: Path, overrides: tuple[Override, ...]) -
     else:
         geo_path, nominal = rig_geometry, rig.nominal
     inputs.append(geo_path)
+    margin = spec.workspace.lvdt_margin
+    if margin >= nominal.lvdt_range:
+        raise InputError(
+            str(path),
+            "workspace.lvdt_margin",
+            f"{margin * 1e3:g} mm leaves nothing of the LVDT's range (+/-"
+            f"{nominal.lvdt_range * 1e3:g} mm, device.lvdt_range of {geo_path.name})"
+            + blame("workspace.lvdt_margin", overrides),
+        )
     if rig_geometry.resolve() != geo_path.resolve():
         inputs.append(rig_geometry)
     # postures
@@ -449,6 +458,13 @@ def _resolve(doc: dict[str, Any], path: Path, overrides: tuple[Override, ...]) -
     except InputError as exc:
         raise InputError(str(path), "identify.fix", f"{exc.key!r} {exc.message}") from None
     n_free = int(free.sum())
+    if ident.enabled and n_free == 0:
+        raise InputError(
+            str(path),
+            "identify.fix",
+            "fixes every parameter: nothing is left to identify (or set identify.enabled = false)"
+            + blame("identify.fix", overrides),
+        )
 
     def identified(n: int) -> int:  # as `calib.evaluation.split_holdout` splits
         return n - round(ident.holdout * n)

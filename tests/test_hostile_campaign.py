@@ -574,6 +574,97 @@ RESUME_CASES = [
     for name, kind, p, extra, env in RESUMES
 ]
 
+# -- more: the rig inline, the geometry, faults, plans that cannot be made ----------------------
+
+
+def inline_rig(*pairs: tuple[str, Any]) -> Setup:
+    """The quick campaign with its rig inline (`quick-rig.toml`'s tables), then mutated."""
+
+    def setup(d: Path) -> None:
+        doc = quick_doc()
+        doc["rig"] = tomllib.loads((EXAMPLES / "quick-rig.toml").read_text())
+        for key, value in pairs:
+            set_key(doc, key, value)
+        base(d, doc)
+
+    return setup
+
+
+def geometry_file(data: bytes) -> Setup:
+    def setup(d: Path) -> None:
+        doc = quick_doc()
+        doc["geometry"] = "bad-geo.toml"
+        base(d, doc)
+        (d / "bad-geo.toml").write_bytes(data)
+
+    return setup
+
+
+MORE: list[tuple[str, Setup, tuple[str, ...]]] = [
+    # name, setup, words of the message
+    ("rig-inline-sim.speed=0", inline_rig(("rig.sim.speed", 0.0)), ("rig.sim.speed",)),
+    ("rig-inline-unknown-key", inline_rig(("rig.colour", "red")), ("rig.colour",)),
+    ("rig-inline-geometry-missing", inline_rig(("rig.geometry", "no.toml")), ("no.toml",)),
+    (
+        "rig-inline-device-driver-unknown",
+        inline_rig(("rig.devices.lvdt.driver", "no-such-driver")),
+        ("rig.devices.lvdt.driver",),
+    ),
+    (
+        "rig-inline-transport-unknown",
+        inline_rig(("rig.devices.lvdt.transport", "nowhere")),
+        ("nowhere",),
+    ),
+    ("rig-inline-devices-not-a-table", inline_rig(("rig.devices", 3)), ("rig.devices",)),
+    (
+        "rig-symlink-loop",
+        also(mutated(("rig", "loop.toml")), lambda d: os.symlink("loop.toml", d / "loop.toml")),
+        ("loop.toml",),
+    ),
+    ("geometry-not-TOML", geometry_file(b"[mechanism\n"), ("bad-geo.toml",)),
+    ("geometry-empty", geometry_file(b""), ("bad-geo.toml",)),
+    ("geometry-binary", geometry_file(bytes(range(256))), ("bad-geo.toml",)),
+    ("faults.stale-bad-action", mutated(("faults.stale", "explode")), ("faults.stale",)),
+    (
+        "faults.stale.retries-negative",
+        mutated(("faults.stale", {"retries": -1})),
+        ("faults.stale.retries",),
+    ),
+    ("faults.pause_timeout=0", mutated(("faults.pause_timeout", 0.0)), ("faults.pause_timeout",)),
+    ("postures.adapt.count=0", mutated(("postures.adapt.count", 0)), ("postures.adapt.count",)),
+    ("min_separation-too-large", mutated(("postures.min_separation", 1.0)), ("postures",)),
+    ("max_condition=1", mutated(("workspace.max_condition", 1.0)), ("workspace",)),
+    ("lvdt_margin-huge", mutated(("workspace.lvdt_margin", 1.0)), ("workspace.lvdt_margin",)),
+    (
+        "stroke_margin-huge",
+        mutated(("workspace.stroke_margin", 5.0)),
+        ("workspace", "stroke less the margin"),
+    ),
+    ("identify.fix-everything", mutated(("identify.fix", ["*"])), ("identify.fix",)),
+    ("campaign.output-newline", mutated(("campaign.output", "a\nb.h5")), ("--out",)),
+    ("campaign.output-/dev/null", mutated(("campaign.output", "/dev/null")), ("--out",)),
+    (
+        "adaptive",
+        mutated(
+            ("postures.adapt.enabled", True), ("postures.adapt.count", 15), ("postures.count", 30)
+        ),
+        ("postures.adapt",),
+    ),
+]
+
+RUN_ONLY = ("campaign.output-newline", "campaign.output-/dev/null", "adaptive")
+
+MORE_CASES = [
+    Case(name, cmd, "campaign TOML", (cmd, CAMP, *extra), setup=setup, says=says)
+    for name, setup, says in MORE
+    for cmd, extra in (("check", ()), ("run", ("--out", "r.h5")))
+    if name not in RUN_ONLY
+] + [
+    Case(name, "run", "campaign TOML", ("run", CAMP), setup=setup, says=says)
+    for name, setup, says in MORE
+    if name in RUN_ONLY
+]
+
 CASES: list[Case] = [
     *CHECK_MUTATIONS,
     *RUN_MUTATIONS,
@@ -583,6 +674,7 @@ CASES: list[Case] = [
     *OTHER_ARGUMENTS,
     *OUTPUT_CASES,
     *RESUME_CASES,
+    *MORE_CASES,
 ]
 
 

@@ -33,9 +33,9 @@ posture CSV, in that order in the table (`check` and `run` cases: `tests.test_ho
 | inspect   |    0 |    0 |   83 |    0 |   14 |    3 |    3 |    0 |    0 |    0 |   103 |
 | probe     |   16 |   51 |    0 |   21 |   13 |    8 |    1 |    1 |    0 |    0 |   111 |
 | sim serve |   16 |   49 |    0 |    0 |   42 |    3 |    0 |    5 |    0 |    0 |   115 |
-| check     |    0 |    0 |    0 |    0 |   22 |   20 |    0 |    0 |   82 |   22 |   146 |
-| run       |    0 |    0 |    7 |    0 |   31 |    9 |    0 |    0 |   24 |    5 |    76 |
-| total     |  220 |  100 |  203 |   21 |  239 |   82 |    8 |   39 |  106 |   27 |  1045 |
+| check     |    0 |    0 |    0 |    0 |   22 |   20 |    0 |    0 |  101 |   22 |   165 |
+| run       |    0 |    0 |    7 |    0 |   31 |    9 |    0 |    0 |   46 |    5 |    98 |
+| total     |  220 |  100 |  203 |   21 |  239 |   82 |    8 |   39 |  147 |   27 |  1086 |
 
 `python -m tests.test_hostile_kit` prints the table.
 """
