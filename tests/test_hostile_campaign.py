@@ -3,15 +3,20 @@ files, malformed `--set`, hostile `--plan-out`, `--out` and `--resume` paths.
 
 Every case starts from the quick example campaign (`camp.toml`, with `quick-rig.toml` and
 `hexaslide.toml` beside it) and must be refused during validation, planning or the output
-checks: `daq run` never reaches the point of connecting to a rig here.
+checks: `daq run` never reaches the point of connecting to a rig here (`execute` is replaced
+by one that fails the case). The `--resume` cases on a file of `daq run` share one finished
+two-posture run, made once by a real `daq run` (`daq_run_file`), copied and tampered with.
 """
 
 from __future__ import annotations
 
+import atexit
 import functools
 import math
 import os
 import shutil
+import subprocess
+import tempfile
 import tomllib
 from collections.abc import Callable
 from pathlib import Path
@@ -25,9 +30,11 @@ from tests.test_hostile_kit import (  # hostile_base: the autouse fixture of the
     FAST_HDF5_DEADLINE,
     Case,
     check_case,
+    daq_command,
     hostile_base,  # noqa: F401
     params,
     run_in_process,
+    subprocess_env,
 )
 
 Setup = Callable[[Path], None]
@@ -665,6 +672,94 @@ MORE_CASES = [
     if name in RUN_ONLY
 ]
 
+# -- --resume of a run file of daq run, finished or tampered with ------------------------------
+
+
+@functools.cache
+def daq_run_file() -> Path:
+    """A finished two-posture run of the quick campaign (no identification), made once by
+    `python -m daq.cli run` in a directory of its own (about 10 s)."""
+    d = Path(tempfile.mkdtemp(prefix="hostile-daq-run-"))
+    atexit.register(shutil.rmtree, d, True)
+    base(d)
+    argv = [CAMP, "--out", "done.h5", "--set", "postures.count=2"]
+    argv += ["--set", "identify.enabled=false", "-q"]
+    r = subprocess.run(
+        daq_command(["run", *argv]),
+        cwd=d,
+        env=subprocess_env(),
+        capture_output=True,
+        timeout=120,
+        stdin=subprocess.DEVNULL,
+    )
+    assert r.returncode == 0, r.stderr.decode(errors="replace")
+    return d / "done.h5"
+
+
+def daq_run(edit: Callable[[Any], None] | None = None) -> Setup:
+    """The quick campaign's files and `done.h5`, a copy of the daq run file, edited by `edit`
+    (given the open h5py file)."""
+
+    def setup(d: Path) -> None:
+        import h5py
+
+        base(d)
+        shutil.copyfile(daq_run_file(), d / "done.h5")
+        if edit is not None:
+            with h5py.File(d / "done.h5", "r+") as f:
+                edit(f)
+
+    return setup
+
+
+def replace_text(key: str, text: str) -> Callable[[Any], None]:
+    def edit(f: Any) -> None:
+        del f[key]
+        f[key] = text
+
+    return edit
+
+
+def recount(f: Any) -> None:
+    text = f["campaign"][()].decode()
+    doc = tomllib.loads(text)
+    doc["postures"]["count"] = 3
+    replace_text("campaign", tomli_w.dumps(doc))(f)
+
+
+def cut(frac: float) -> Setup:
+    def setup(d: Path) -> None:
+        daq_run()(d)
+        data = (d / "done.h5").read_bytes()
+        (d / "done.h5").write_bytes(data[: int(len(data) * frac)])
+
+    return setup
+
+
+DAQ_RUNS: list[tuple[str, Setup, tuple[str, ...]]] = [
+    ("finished", daq_run(), ("finished",)),
+    ("campaign-removed", daq_run(lambda f: f.__delitem__("campaign")), ("/campaign",)),
+    ("campaign-not-TOML", daq_run(replace_text("campaign", "rig = = 1")), ("TOML",)),
+    ("campaign-gives-another-plan", daq_run(recount), ("/plan",)),
+    ("campaign-unknown-key", daq_run(replace_text("campaign", 'rig = "x"\nzzz = 1')), ("zzz",)),
+    ("source-not-daq-run", daq_run(lambda f: f.attrs.__setitem__("source", "x")), ("source",)),
+    ("plan-removed", daq_run(lambda f: f.__delitem__("plan")), ("plan",)),
+    ("truncated-to-50%", cut(0.5), ("done.h5",)),
+]
+
+DAQ_RUN_CASES = [
+    Case(
+        f"--resume-daq-run-{name}",
+        "run",
+        "run file",
+        ("run", "--resume", "done.h5"),
+        setup=s,
+        says=says,
+        env=tuple(FAST_HDF5_DEADLINE.items()),
+    )
+    for name, s, says in DAQ_RUNS
+]
+
 CASES: list[Case] = [
     *CHECK_MUTATIONS,
     *RUN_MUTATIONS,
@@ -675,6 +770,7 @@ CASES: list[Case] = [
     *OUTPUT_CASES,
     *RESUME_CASES,
     *MORE_CASES,
+    *DAQ_RUN_CASES,
 ]
 
 

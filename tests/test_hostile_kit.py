@@ -34,8 +34,8 @@ posture CSV, in that order in the table (`check` and `run` cases: `tests.test_ho
 | probe     |   16 |   51 |    0 |   21 |   13 |    8 |    1 |    1 |    0 |    0 |   111 |
 | sim serve |   16 |   49 |    0 |    0 |   42 |    3 |    0 |    5 |    0 |    0 |   115 |
 | check     |    0 |    0 |    0 |    0 |   22 |   20 |    0 |    0 |  101 |   22 |   165 |
-| run       |    0 |    0 |    7 |    0 |   31 |    9 |    0 |    0 |   46 |    5 |    98 |
-| total     |  220 |  100 |  203 |   21 |  239 |   82 |    8 |   39 |  147 |   27 |  1086 |
+| run       |    0 |    0 |   15 |    0 |   31 |    9 |    0 |    0 |   46 |    5 |   106 |
+| total     |  220 |  100 |  211 |   21 |  239 |   82 |    8 |   39 |  147 |   27 |  1094 |
 
 `python -m tests.test_hostile_kit` prints the table.
 """
