@@ -19,7 +19,9 @@ from calib import InputError
 
 
 class Strict(BaseModel):
-    """A configuration table: unknown keys are errors, values are immutable once validated."""
+    """A configuration table: unknown keys are errors, a value must have the type the key takes
+    (strict: no `"20"` for 20, no `true` for 1, no `"yes"` for true; an integer is a float),
+    values are immutable once validated."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 

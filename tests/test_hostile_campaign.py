@@ -326,6 +326,12 @@ POSTURE_FILES: list[tuple[str, str | bytes | Callable[[], str | bytes]]] = [
 ]
 
 ROW_FAULTS = ("not-a-number", "outside-the-subspace-high", "far-tilt")
+PLANNED_ROW_FAULTS = ("outside-the-subspace-high", "far-tilt")  # found by the planner
+PLAN_ERROR_IN_RUN = (
+    "daq run (commands/run.py `_plan`) reports a planner error against the campaign "
+    "(`camp.toml: postures.file: row 21`) instead of through `Campaign.plan_error`, which "
+    "names the posture file and its line as daq check does"
+)
 
 POSTURE_CASES = (
     [
@@ -346,7 +352,10 @@ POSTURE_CASES = (
             "posture CSV",
             ("run", CAMP, "--out", "r.h5"),
             setup=with_postures(csv),
-            says=("row 21",) if name in ROW_FAULTS else ("postures.csv", "postures.file"),
+            says=("postures.csv", "row 21 (line 22)")
+            if name in ROW_FAULTS
+            else ("postures.csv", "postures.file"),
+            xfail=PLAN_ERROR_IN_RUN if name in PLANNED_ROW_FAULTS else None,
         )
         for name, csv in POSTURE_FILES
         if name in ("empty", "not-a-number", "outside-the-subspace-high", "far-tilt", "binary")
@@ -736,15 +745,51 @@ def cut(frac: float) -> Setup:
     return setup
 
 
-DAQ_RUNS: list[tuple[str, Setup, tuple[str, ...]]] = [
-    ("finished", daq_run(), ("finished",)),
-    ("campaign-removed", daq_run(lambda f: f.__delitem__("campaign")), ("/campaign",)),
-    ("campaign-not-TOML", daq_run(replace_text("campaign", "rig = = 1")), ("TOML",)),
-    ("campaign-gives-another-plan", daq_run(recount), ("/plan",)),
-    ("campaign-unknown-key", daq_run(replace_text("campaign", 'rig = "x"\nzzz = 1')), ("zzz",)),
-    ("source-not-daq-run", daq_run(lambda f: f.attrs.__setitem__("source", "x")), ("source",)),
-    ("plan-removed", daq_run(lambda f: f.__delitem__("plan")), ("plan",)),
-    ("truncated-to-50%", cut(0.5), ("done.h5",)),
+RECORDED_CAMPAIGN_BLAMES_ITS_SOURCE = (
+    "daq run --resume (commands/run.py `_resumed`) reads the recorded campaign as if it came "
+    "from the campaign file it was made from, so an error in the run file's /campaign names "
+    "that other file, not done.h5"
+)
+H5PY_WORDS_FOR_A_MISSING_PLAN = (
+    "campaign_run.recorded_plan passes h5py's own message on ('Unable to synchronously open "
+    "object (component not found)') where /campaign's says 'missing: not a run file of daq run'"
+)
+
+DAQ_RUNS: list[tuple[str, Setup, tuple[str, ...], str | None]] = [
+    # name, setup, words of the message, known cause of a failure
+    ("finished", daq_run(), ("done.h5", "finished"), None),
+    (
+        "campaign-removed",
+        daq_run(lambda f: f.__delitem__("campaign")),
+        ("done.h5", "/campaign"),
+        None,
+    ),
+    (
+        "campaign-not-TOML",
+        daq_run(replace_text("campaign", "rig = = 1")),
+        ("done.h5", "TOML"),
+        RECORDED_CAMPAIGN_BLAMES_ITS_SOURCE,
+    ),
+    ("campaign-gives-another-plan", daq_run(recount), ("done.h5", "/plan"), None),
+    (
+        "campaign-unknown-key",
+        daq_run(replace_text("campaign", 'rig = "x"\nzzz = 1')),
+        ("done.h5", "zzz"),
+        RECORDED_CAMPAIGN_BLAMES_ITS_SOURCE,
+    ),
+    (
+        "source-not-daq-run",
+        daq_run(lambda f: f.attrs.__setitem__("source", "x")),
+        ("done.h5", "source"),
+        None,
+    ),
+    (
+        "plan-removed",
+        daq_run(lambda f: f.__delitem__("plan")),
+        ("done.h5", "/plan: missing: not a run file of daq run"),
+        H5PY_WORDS_FOR_A_MISSING_PLAN,
+    ),
+    ("truncated-to-50%", cut(0.5), ("done.h5", "not a readable HDF5 file"), None),
 ]
 
 DAQ_RUN_CASES = [
@@ -756,8 +801,9 @@ DAQ_RUN_CASES = [
         setup=s,
         says=says,
         env=tuple(FAST_HDF5_DEADLINE.items()),
+        xfail=why,
     )
-    for name, s, says in DAQ_RUNS
+    for name, s, says, why in DAQ_RUNS
 ]
 
 CASES: list[Case] = [
