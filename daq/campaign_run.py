@@ -288,8 +288,8 @@ def _recorded_plan(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
                 f["plan/setpoints/move"][()],
                 f["plan/setpoints/sliders"][()],
             )
-        except KeyError as exc:
-            raise InputError(str(path), "/plan", f"missing ({exc})") from None
+        except KeyError:
+            raise InputError(str(path), "/plan", "missing: not a run file of daq run") from None
 
 
 def recorded_text(path: Path, key: str) -> str:

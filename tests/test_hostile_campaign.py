@@ -327,11 +327,6 @@ POSTURE_FILES: list[tuple[str, str | bytes | Callable[[], str | bytes]]] = [
 
 ROW_FAULTS = ("not-a-number", "outside-the-subspace-high", "far-tilt")
 PLANNED_ROW_FAULTS = ("outside-the-subspace-high", "far-tilt")  # found by the planner
-PLAN_ERROR_IN_RUN = (
-    "daq run (commands/run.py `_plan`) reports a planner error against the campaign "
-    "(`camp.toml: postures.file: row 21`) instead of through `Campaign.plan_error`, which "
-    "names the posture file and its line as daq check does"
-)
 
 POSTURE_CASES = (
     [
@@ -355,7 +350,7 @@ POSTURE_CASES = (
             says=("postures.csv", "row 21 (line 22)")
             if name in ROW_FAULTS
             else ("postures.csv", "postures.file"),
-            xfail=PLAN_ERROR_IN_RUN if name in PLANNED_ROW_FAULTS else None,
+            xfail=None,
         )
         for name, csv in POSTURE_FILES
         if name in ("empty", "not-a-number", "outside-the-subspace-high", "far-tilt", "binary")
@@ -745,16 +740,6 @@ def cut(frac: float) -> Setup:
     return setup
 
 
-RECORDED_CAMPAIGN_BLAMES_ITS_SOURCE = (
-    "daq run --resume (commands/run.py `_resumed`) reads the recorded campaign as if it came "
-    "from the campaign file it was made from, so an error in the run file's /campaign names "
-    "that other file, not done.h5"
-)
-H5PY_WORDS_FOR_A_MISSING_PLAN = (
-    "campaign_run.recorded_plan passes h5py's own message on ('Unable to synchronously open "
-    "object (component not found)') where /campaign's says 'missing: not a run file of daq run'"
-)
-
 DAQ_RUNS: list[tuple[str, Setup, tuple[str, ...], str | None]] = [
     # name, setup, words of the message, known cause of a failure
     ("finished", daq_run(), ("done.h5", "finished"), None),
@@ -768,14 +753,14 @@ DAQ_RUNS: list[tuple[str, Setup, tuple[str, ...], str | None]] = [
         "campaign-not-TOML",
         daq_run(replace_text("campaign", "rig = = 1")),
         ("done.h5", "TOML"),
-        RECORDED_CAMPAIGN_BLAMES_ITS_SOURCE,
+        None,
     ),
     ("campaign-gives-another-plan", daq_run(recount), ("done.h5", "/plan"), None),
     (
         "campaign-unknown-key",
         daq_run(replace_text("campaign", 'rig = "x"\nzzz = 1')),
         ("done.h5", "zzz"),
-        RECORDED_CAMPAIGN_BLAMES_ITS_SOURCE,
+        None,
     ),
     (
         "source-not-daq-run",
@@ -787,7 +772,7 @@ DAQ_RUNS: list[tuple[str, Setup, tuple[str, ...], str | None]] = [
         "plan-removed",
         daq_run(lambda f: f.__delitem__("plan")),
         ("done.h5", "/plan: missing: not a run file of daq run"),
-        H5PY_WORDS_FOR_A_MISSING_PLAN,
+        None,
     ),
     ("truncated-to-50%", cut(0.5), ("done.h5", "not a readable HDF5 file"), None),
 ]

@@ -49,7 +49,7 @@ def _plan(campaign: Any) -> Any:
     try:
         plan = make_plan(campaign.plan_spec(), campaign.nominal)
     except PlanError as exc:
-        raise InputError(str(campaign.path), exc.key, exc.message) from None
+        raise campaign.plan_error(exc) from None
     if plan.stage != "all":
         raise InputError(
             str(campaign.path),
@@ -73,7 +73,14 @@ def _resumed(path: Path) -> tuple[Any, Any]:
     if run.attrs.get("source") != "daq run":
         raise InputError(str(path), "source", "is not a run of daq run; nothing to resume")
     text = recorded_text(path, "campaign")
-    campaign = loads_campaign(text, run.attrs.get("campaign_path", str(path)))
+    source = run.attrs.get("campaign_path", str(path))
+    try:
+        campaign = loads_campaign(text, source)
+    except InputError as exc:
+        if exc.source != str(source):
+            raise  # a file the recorded campaign names (its rig, geometry, postures)
+        where = "/campaign" + (f" {exc.key}" if exc.key else "")
+        raise InputError(str(path), where, exc.message) from None
     plan = _plan(campaign)
     poses, moves, sliders = recorded_plan(path)
     rows, setpoints = plan_rows(plan)
