@@ -25,7 +25,7 @@ N = 20
 
 
 def small_campaign(tmp_path: Path) -> Path:
-    """The quick example campaign (20 random postures, boards at 250 Hz, 2x real time), copied
+    """The quick example campaign (20 random postures, boards at 250 Hz, 1.5x real time), copied
     with its rig and geometry so that its output lands in `tmp_path`."""
     for name in ("quick-campaign.toml", "quick-rig.toml", "hexaslide.toml"):
         shutil.copy(ROOT / "examples" / name, tmp_path / name)
