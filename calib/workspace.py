@@ -43,7 +43,7 @@ class Workspace:
                 raise ValueError(f"workspace.{f.name} must be a non-negative number, got {v!r}")
 
 
-def _u_joint_tilts(g: Geometry, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def link_tilts(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Angles (rad) of the device link from vertical (upper U joint) and from z' (lower U joint)."""
     pos = poses[:, :3]
     u = pos / np.linalg.norm(pos, axis=1)[:, None]
@@ -59,7 +59,7 @@ def inside(g: Geometry, poses: np.ndarray, ws: Workspace | None = None) -> np.nd
     poses = np.atleast_2d(np.asarray(poses, dtype=float))
     length = np.linalg.norm(poses[:, :3], axis=1) - g.L0
     ok = np.abs(length) <= g.lvdt_range - ws.lvdt_margin
-    upper, lower = _u_joint_tilts(g, poses)
+    upper, lower = link_tilts(poses)
     tilt = math.radians(ws.tilt_limit_deg)
     ok &= (upper <= tilt) & (lower <= tilt)
     ok &= np.all(np.abs(poses[:, 3:5]) <= math.radians(ws.platform_tilt_deg), axis=1)

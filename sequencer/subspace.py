@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 
 from calib.geometry import Geometry
 from calib.kinematics import inverse_kinematics, pose_jacobian
-from calib.rotation import euler_matrix
+from calib.workspace import link_tilts
 from sequencer.limits import Limits
 
 
@@ -103,16 +103,6 @@ def pose_condition(g: Geometry, poses: np.ndarray) -> np.ndarray:
         s = np.linalg.svd(J[ok], compute_uv=False)
         out[ok] = s[:, 0] / s[:, -1]
     return out
-
-
-def link_tilts(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Nominal angles (rad) of the device link from vertical (upper U joint) and from z' (lower)."""
-    pos = poses[:, :3]
-    u = pos / np.linalg.norm(pos, axis=1)[:, None]
-    upper = np.arccos(np.clip(u[:, 2], -1.0, 1.0))
-    zp = euler_matrix(poses[:, 3], poses[:, 4], poses[:, 5])[:, :, 2]
-    lower = np.arccos(np.clip(np.einsum("ni,ni->n", u, zp), -1.0, 1.0))
-    return upper, lower
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

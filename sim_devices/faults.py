@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Literal
+from typing import Literal, get_args
 
 FaultKind = Literal[
     "drop",
@@ -53,18 +53,7 @@ TARGETS_OF: dict[str, tuple[str, ...]] = {
     "offset": ("encoder", "rotary", "adc", "meter"),
 }
 CHANNELS = {"encoder": 6, "rotary": 1, "adc": 3, "servo": 6, "meter": 1, "bus": 0}
-KINDS: tuple[str, ...] = (
-    "drop",
-    "stuck",
-    "noise",
-    "garble",
-    "partial",
-    "disconnect",
-    "silence",
-    "servo",
-    "duplicate",
-    "offset",
-)
+KINDS: tuple[str, ...] = get_args(FaultKind)
 
 
 @dataclasses.dataclass(frozen=True)

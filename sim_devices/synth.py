@@ -57,29 +57,7 @@ def synthesize(
     sensors = sensors or SensorModel()
     truth = truth if truth is not None else true_geometry(nominal, errors, rng)
     pose_cmd = sample_postures(nominal, n_postures, rng, workspace)
-    lam_cmd = inverse_kinematics(nominal, pose_cmd)
-    lam_act = servo_position(lam_cmd, sensors, rng)
-    fk = forward_kinematics(truth, lam_act, pose_cmd)
-    pose_true = fk.poses
-    valid = fk.converged.copy()
-    lvdt = np.full(n_postures, np.nan)
-    alpha = np.full(n_postures, np.nan)
-    beta = np.full(n_postures, np.nan)
-    if np.any(valid):
-        L, a, b = device_readings(truth, pose_true[valid, :3])
-        lvdt[valid], alpha[valid], beta[valid] = L, a, b
-    with np.errstate(invalid="ignore"):
-        valid &= np.abs(lvdt) <= truth.lvdt_range
-    joints = slider_reading(lam_act, sensors, rng)
-    lvdt_m = lvdt_reading(np.nan_to_num(lvdt), sensors, rng)
-    alpha_m = decode_inclinometer(inclinometer_code(np.nan_to_num(alpha), sensors, rng), sensors)
-    beta_m = decode_inclinometer(inclinometer_code(np.nan_to_num(beta), sensors, rng), sensors)
-    phi_m = decode_rotary(rotary_count(np.nan_to_num(pose_true[:, 5]), sensors, rng), sensors)
-    bad = ~valid
-    for arr in (lvdt_m, alpha_m, beta_m, phi_m):
-        arr[bad] = np.nan
-    meas = Measurements(joints, lvdt_m, alpha_m, beta_m, phi_m, pose_cmd)
-    return SynthCampaign(nominal, truth, pose_cmd, pose_true, meas, valid, seed)
+    return _measure(nominal, truth, pose_cmd, sensors, rng, seed)
 
 
 def synthesize_at(
@@ -95,8 +73,22 @@ def synthesize_at(
     read through the sensor models; a posture whose true pose leaves the LVDT range, or whose true
     forward kinematics fails, is kept with valid = False."""
     rng = np.random.default_rng(seed)
-    sensors = sensors or SensorModel()
     pose_cmd = np.atleast_2d(np.asarray(pose_cmd, dtype=float))
+    return _measure(nominal, truth, pose_cmd, sensors or SensorModel(), rng, seed)
+
+
+def _measure(
+    nominal: Geometry,
+    truth: Geometry,
+    pose_cmd: np.ndarray,
+    sensors: SensorModel,
+    rng: np.random.Generator,
+    seed: int,
+) -> SynthCampaign:
+    """The rig at `pose_cmd` (N, 6): commanded by nominal inverse kinematics, reached with the
+    servos' control error on `truth`, read through the sensor models (in this order of draws
+    from `rng`); a posture whose true forward kinematics fails or whose true pose leaves the
+    LVDT range is kept with valid = False."""
     n = len(pose_cmd)
     lam_act = servo_position(inverse_kinematics(nominal, pose_cmd), sensors, rng)
     fk = forward_kinematics(truth, lam_act, pose_cmd)

@@ -60,3 +60,16 @@ def path(text: str) -> str:
     if not text:
         raise argparse.ArgumentTypeError("expected a file name, got an empty string")
     return text
+
+
+def add_overrides(parser: argparse.ArgumentParser) -> None:
+    """`--set KEY=VALUE` (repeatable) into `args.overrides`, for the commands that read a
+    campaign."""
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a campaign key (repeatable), e.g. postures.count=20",
+    )

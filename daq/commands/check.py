@@ -12,20 +12,15 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from daq.commands.args import add_overrides
+
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
     s = sub.add_parser(
         "check", parents=[common], help="validate a campaign and check its plan (no device)"
     )
     s.add_argument("campaign", metavar="CAMPAIGN.toml")
-    s.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a campaign key (repeatable), e.g. postures.count=20",
-    )
+    add_overrides(s)
     s.add_argument("--plan-out", metavar="PLAN.csv", help="write the planned postures (CSV)")
     s.add_argument("--force", action="store_true", help="replace PLAN.csv if it exists")
     s.set_defaults(func=run)

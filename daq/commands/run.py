@@ -20,6 +20,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from daq.commands.args import add_overrides
+
 log = logging.getLogger("daq")
 
 
@@ -29,14 +31,7 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     s.add_argument("--out", metavar="RUN.h5", help="the run file (default: campaign.output)")
     s.add_argument("--resume", metavar="RUN.h5", help="continue a run that was stopped")
     s.add_argument("--no-identify", action="store_true", help="skip the identification at the end")
-    s.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a campaign key (repeatable), e.g. postures.count=20",
-    )
+    add_overrides(s)
     s.add_argument("--force", action="store_true", help="replace RUN.h5 if it exists")
     s.set_defaults(func=run)
 
