@@ -25,8 +25,9 @@ import stat
 import subprocess
 import sys
 import tempfile
+from collections.abc import Coroutine
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from calib import InputError
 from daq.rigfile import CanTransportSpec, Rig, SerialTransportSpec
@@ -37,8 +38,10 @@ from drivers.connect import ConnectError
 from drivers.registry import check_settings, factory
 from drivers.serial_transport import SerialTransport
 from drivers.settings import SettingsError
+from drivers.stepped import SteppedClock, SteppedLoop
 
 log = logging.getLogger(__name__)
+T = TypeVar("T")
 
 
 class ConnectedRig:
@@ -156,6 +159,28 @@ def read_endpoints(path: str | Path) -> dict[str, Any]:
     return doc
 
 
+def rig_clock(rig: Rig, endpoints: dict[str, Any] | None = None) -> Clock:
+    """The clock a rig runs on: the stepped clock for `sim.speed = "max"` (on the running loop,
+    which must be a SteppedLoop: see `run_loop`), real time on hardware or against a served
+    simulator's endpoints when the rig asks for the stepped clock, else real time scaled by
+    `sim.speed`."""
+    s = rig.spec.sim
+    if rig.spec.backend == "hardware" or (s.stepped and endpoints is not None):
+        return ScaledClock(1.0)
+    if s.stepped:
+        return SteppedClock()
+    assert not isinstance(s.speed, str)
+    return ScaledClock(s.speed)
+
+
+def run_loop(rig: Rig, main: Coroutine[Any, Any, T], endpoints: dict | None = None) -> T:
+    """Run `main` to completion on the event loop the rig's clock needs (like `asyncio.run`)."""
+    stepped = rig.spec.sim.stepped and rig.spec.backend == "sim" and endpoints is None
+    factory = SteppedLoop if stepped else None
+    with asyncio.Runner(loop_factory=factory) as runner:
+        return runner.run(main)
+
+
 async def connect(
     rig: Rig, clock: Clock | None = None, endpoints: dict[str, Any] | None = None
 ) -> ConnectedRig:
@@ -172,7 +197,7 @@ async def connect(
         except SettingsError as exc:
             key = f"devices.{name}.settings.{exc.key}"
             raise InputError(str(rig.path), key, exc.problem) from None
-    clock = clock or ScaledClock(spec.sim.speed if spec.backend != "hardware" else 1.0)
+    clock = clock or rig_clock(rig, endpoints)
     conn = ConnectedRig(rig, clock)
     try:
         if endpoints is None and spec.backend == "sim":

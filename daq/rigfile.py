@@ -124,13 +124,29 @@ class FaultSpec(Strict):
 
 class SimSpec(Strict):
     seed: Annotated[int, Field(ge=0, le=2**63 - 1)] = 1
-    speed: Annotated[float, Field(gt=0.0, le=1000.0, allow_inf_nan=False)] = 1.0
+    speed: float | str = 1.0  # a factor of real time, or "max" (the stepped clock)
     errors: Literal["table1", "none"] = "table1"
     rates: RatesSpec = Field(default_factory=RatesSpec)
     noise: NoiseSpec = Field(default_factory=NoiseSpec)
     encoder_start_counts: int = 0
     rotary_start_counts: int = 0
     faults: list[FaultSpec] = Field(default_factory=list)
+
+    @field_validator("speed", mode="before")
+    @classmethod
+    def _speed(cls, v: Any) -> Any:
+        if v == "max":
+            return v
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise ValueError(f"expected a factor of real time (a number) or 'max', got {v!r}")
+        if not (math.isfinite(v) and 0.0 < v <= 1000.0):
+            raise ValueError(f"expected a finite number in (0, 1000] or 'max', got {v!r}")
+        return float(v)
+
+    @property
+    def stepped(self) -> bool:
+        """Whether the simulation runs on the stepped clock (`speed = "max"`)."""
+        return self.speed == "max"
 
 
 class RigSpec(Strict):
@@ -174,6 +190,11 @@ class RigSpec(Strict):
                 check_settings(dev.driver, dev.settings)
             except SettingsError as exc:
                 raise ValueError(f"devices.{name}.settings.{exc}") from None
+        if self.sim.stepped and self.backend != "sim":
+            raise ValueError(
+                f"sim.speed: 'max' (the stepped clock) needs backend 'sim' (rig, drivers and "
+                f"runtime in one process), not {self.backend!r}"
+            )
         return self
 
 

@@ -14,7 +14,9 @@ floods hundreds of thousands of lines while it spins, the second fires at every 
 that splits a frame).
 
 python-can's buses have blocking `recv`; neither the virtual nor the socketcand bus offers a file
-descriptor for the event loop. So each transport runs one explicit, named reader thread that does
+descriptor for the event loop. On the stepped clock (`drivers.stepped`) a virtual bus is polled
+by the loop before time moves on, with no thread. Otherwise each transport runs one explicit,
+named reader thread that does
 nothing but `bus.recv` and hand the frames it finds waiting, in batches, to the loop, or, after
 LISTEN seconds without any, say that the bus was quiet until then (`heard`): silence that the
 reader did not hear - because it was not scheduled - is not counted against a device. A failure
@@ -51,6 +53,7 @@ from drivers.connect import (
     open_with_retries,
     socketcand_greeting,
 )
+from drivers.stepped import SteppedLoop, stepped_loop
 from drivers.tap import RawRecord, Taps
 
 __all__ = ["CanTransport", "ConnectError", "FrameHandler", "TransportError", "source_time"]
@@ -78,9 +81,10 @@ def source_time(msg: can.Message, clock: Clock) -> float | None:
     """The clock time at which a received frame was stamped at its source (None when it carries
     no believable stamp: none, or one more than a minute off the host's wall clock)."""
     stamp = msg.timestamp
-    if not stamp or not -1.0 < time.time() - stamp < MAX_STAMP_AGE:
+    wm = wall_map(clock)
+    if not stamp or not -1.0 < wm.age(stamp) < MAX_STAMP_AGE:
         return None
-    return wall_map(clock).clock_of(stamp)
+    return wm.clock_of(stamp)
 
 
 def endpoint(config: dict[str, Any]) -> str:
@@ -125,6 +129,7 @@ class CanTransport:
         self._handlers: dict[int, list[FrameHandler]] = {}
         self._all: list[FrameHandler] = []
         self._thread: threading.Thread | None = None
+        self._stepped: SteppedLoop | None = None  # polled by a stepped loop instead of a thread
         self._stop = threading.Event()
         self._loop: asyncio.AbstractEventLoop | None = None
         self.frames_rx = 0
@@ -162,6 +167,10 @@ class CanTransport:
         def create() -> can.BusABC:
             return can.Bus(**self.config)
 
+        if self.config.get("interface") == "virtual" and stepped_loop(loop) is not None:
+            # an in-process bus opens at once; made here, no thread moves the stepped clock
+            return create()
+
         def discard(bus: can.BusABC) -> None:
             bus.shutdown()
 
@@ -191,10 +200,37 @@ class CanTransport:
             policy=self.policy,
         )
         self._stop.clear()
+        stepped = stepped_loop(self._loop)
+        if stepped is not None and self.config.get("interface") == "virtual":
+            self._stepped = stepped
+            stepped.add_poller(self._poll)
+            return
         self._thread = threading.Thread(
             target=self._reader, name=f"can-rx:{self.name}", daemon=True
         )
         self._thread.start()
+
+    def _poll(self) -> int:
+        """On a stepped loop (an in-process virtual bus, no thread): hand the frames waiting on
+        the bus to the loop; the bus is heard to be quiet until now. Returns how many."""
+        bus = self.bus
+        if bus is None:
+            return 0
+        batch: list[can.Message] = []
+        try:
+            while len(batch) < BATCH and (msg := bus.recv(timeout=0)) is not None:
+                batch.append(msg)
+        except Exception as exc:  # reported like the reader thread's failures
+            assert self._loop is not None
+            self._loop.call_soon(self._down, f"{type(exc).__name__}: {exc}")
+            return 1
+        now = self.clock.now()
+        if not batch:
+            self._quiet(now)
+            return 0
+        assert self._loop is not None
+        self._loop.call_soon(self._dispatch, batch, time.time(), now)
+        return len(batch)
 
     def _reader(self) -> None:
         """The reader thread: frames in batches to the loop; and, every LISTEN seconds without
@@ -293,6 +329,9 @@ class CanTransport:
         """Stop the reader thread (waiting for it at most 2 s, without blocking the loop) and
         shut the bus down."""
         self._stop.set()
+        if self._stepped is not None:
+            self._stepped.remove_poller(self._poll)
+            self._stepped = None
         thread, self._thread = self._thread, None
         if thread is not None:
             loop = asyncio.get_running_loop()

@@ -92,12 +92,17 @@ class WallMap:
         self._fresh()
         return (t_wall - self._offset) * self.clock.speed
 
+    def age(self, stamp: float) -> float:
+        """Wall seconds since a stamp was taken."""
+        return time.time() - stamp
+
 
 def wall_map(clock: Clock) -> WallMap:
     """The WallMap of a clock, kept on the clock so that everything using one clock shares one
-    offset (made on first use; a clock that takes no attributes gets a fresh one each time)."""
+    offset (made on first use; a clock that takes no attributes gets a fresh one each time). A
+    clock that brings its own map (the stepped clock's fixed one) keeps it."""
     found = getattr(clock, "wall_map", None)
-    if not isinstance(found, WallMap):
+    if not callable(getattr(found, "wall_of", None)):
         found = WallMap(clock)
         with contextlib.suppress(AttributeError):
             clock.wall_map = found  # type: ignore[attr-defined]

@@ -27,6 +27,7 @@ from collections.abc import Awaitable, Callable
 from typing import TypeVar
 
 from drivers.clock import Clock
+from drivers.stepped import holding
 
 log = logging.getLogger(__name__)
 
@@ -151,7 +152,8 @@ async def call_in_thread(
 ) -> T:
     """fn() in a new daemon thread called `name`; its result within `timeout` wall seconds, else
     TimeoutError. On timeout or cancellation the thread is abandoned at once; if fn returns
-    later, `discard(result)` is called (in that thread) to undo it."""
+    later, `discard(result)` is called (in that thread) to undo it. On a stepped loop the loop's
+    time follows real time while the thread runs (`drivers.stepped.holding`)."""
     loop = asyncio.get_running_loop()
     fut: asyncio.Future[T] = loop.create_future()
     lock = threading.Lock()
@@ -187,7 +189,8 @@ async def call_in_thread(
 
     threading.Thread(target=run, name=name, daemon=True).start()
     try:
-        return await asyncio.wait_for(fut, timeout)
+        with holding(loop):  # on simulated time, the wait is in real time
+            return await asyncio.wait_for(fut, timeout)
     finally:
         if not fut.done() or fut.cancelled():
             with lock:

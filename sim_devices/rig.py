@@ -6,9 +6,9 @@ catches up, producing every frame that was due, so streams keep their rates and 
 over any span, and every frame carries the host's wall time of its tick (as a CAN interface
 stamps what it receives), so a driver can tell when a late frame was taken. The servo axes and
 the counters advance every tick; the true pose (forward kinematics of the true robot) and the
-device's readings follow at `pose_hz` (250 Hz): while the robot moves they lag by at most 4 ms,
-at rest they are exact. Frames are encoded through the
-shared DBC. The true geometry lives here and is never sent anywhere.
+device's readings follow at `pose_hz` (250 Hz): while the robot moves they lag by at most 4 ms
+and are first-order between exact solutions (`PoseTracker`), at rest they are exact. Frames are
+encoded through the shared DBC. The true geometry lives here and is never sent anywhere.
 
 Not simulated: CAN arbitration, bus load limits and error frames (a virtual or socketcand bus
 carries any rate), electrical noise on the wires, the boards' own clocks drifting.
@@ -28,16 +28,22 @@ from typing import Protocol
 import can
 import numpy as np
 
-from calib import Geometry, device_readings, forward_kinematics, inverse_kinematics
+from calib import Geometry, inverse_kinematics
 from drivers.clock import Clock, wall_map
 from drivers.conversions import format_panel_line
 from drivers.dbc import load_database
 from sim_devices import servo
 from sim_devices.faults import Fault, FaultSet
+from sim_devices.pose_tracker import PoseTracker
 from sim_devices.pty_meter import PtyPort
 from sim_devices.sensors import SensorModel, inclinometer_code, lvdt_reading
 
 log = logging.getLogger(__name__)
+
+
+# s: ticks due within this of the clock's now are due (a clock that jumps to the tick's time can
+# land a rounding error short of it, and would otherwise be asked for ever to wait for nothing)
+TIME_EPS = 1e-9
 
 
 class FramePort(Protocol):
@@ -131,7 +137,7 @@ class SimRig:
         lam0 = inverse_kinematics(nominal, home[None])[0]
         self.axes = [servo.ServoState(target=float(x), ref=float(x)) for x in lam0]
         self.pose = home.copy()
-        self._pose_sliders = np.full(6, np.nan)
+        self._tracker = PoseTracker(truth, home)
         self._readings = (0.0, 0.0, 0.0)
         self.t = 0.0
         self.ticks = 0
@@ -161,6 +167,8 @@ class SimRig:
         self.meter_closed_t: float | None = None  # rig time
         self.command_t: float | None = None  # rig time of the last command received
         self._yield_io = False
+        # a stepped clock waits for the line to reach the reader before time moves on
+        self._expect_io = getattr(clock, "expect_io", None)
         self._update_pose()  # the true pose before the first frame
         self._start = clock.now()
         self._wall = wall_map(clock)
@@ -205,17 +213,14 @@ class SimRig:
         return np.array([a.position for a in self.axes])
 
     def _update_pose(self) -> None:
-        lam = self.sliders()
-        if np.all(np.abs(lam - self._pose_sliders) < 1e-10):
+        moving = any(a.ref_vel != 0.0 or a.ref != a.target for a in self.axes)
+        if not self._tracker.update(self.sliders(), moving):
+            log.error(
+                "true robot cannot assemble at sliders %s: holding the last pose", self.sliders()
+            )
             return
-        fk = forward_kinematics(self.truth, lam[None], self.pose[None])
-        if not fk.converged[0]:
-            log.error("true robot cannot assemble at sliders %s: holding the last pose", lam)
-            return
-        self.pose = fk.poses[0]
-        self._pose_sliders = lam
-        L, a, b = device_readings(self.truth, self.pose[None, :3])
-        self._readings = (float(L[0]), float(a[0]), float(b[0]))
+        self.pose = self._tracker.pose
+        self._readings = self._tracker.readings
 
     # -- frames --------------------------------------------------------------------------------
     def _next_seq(self, key: str) -> int:
@@ -388,6 +393,8 @@ class SimRig:
         if self.meter.write(line):
             self.counts[("meter", kind)] += 1
             self.meter_lines.append((self.meter.bytes_written, kind))
+            if self._expect_io is not None:
+                self._expect_io()
 
     # -- running -------------------------------------------------------------------------------
     def _skip_backlog(self, behind: float) -> None:
@@ -428,6 +435,7 @@ class SimRig:
                     now = clock_now - self._start
                 out: list[can.Message] = []
                 n = 0
+                now += TIME_EPS  # a tick due at now, up to rounding, is due
                 while self.t + dt <= now and n < self.CATCH_UP and not self._yield_io:
                     self._tick(dt, out)
                     n += 1

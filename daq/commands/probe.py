@@ -85,18 +85,17 @@ def read_endpoints(path: str) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
-    import asyncio
-
     from rich.table import Table
 
     from daq.console import make_console, shown
     from daq.probe import probe
+    from daq.rig_runtime import run_loop
     from daq.rigfile import load_rig
 
     rig = load_rig(args.rig)
     endpoints = read_endpoints(args.endpoints) if args.endpoints else None
     log.info("probing %s (%s) for %g s", shown(rig.path), rig.spec.backend, args.seconds)
-    rows = asyncio.run(probe(rig, seconds=args.seconds, endpoints=endpoints))
+    rows = run_loop(rig, probe(rig, seconds=args.seconds, endpoints=endpoints), endpoints)
     healthy = all(r["valid"] and r["status"] == "ok" for r in rows)
     if args.json:
         doc = {"rig": str(rig.path), "backend": rig.spec.backend, "healthy": healthy}

@@ -102,6 +102,7 @@ def run(args: argparse.Namespace) -> int:
     from daq.campaign import load_campaign
     from daq.campaign_run import execute
     from daq.overrides import parse_override
+    from daq.rig_runtime import run_loop
     from daq.safe_write import Output, check_outputs
 
     if args.resume:
@@ -136,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         with display:
-            outcome = asyncio.run(main())
+            outcome = run_loop(campaign.rig, main())
     except asyncio.CancelledError:
         if stop_signal and stop_signal[0] == signal.SIGTERM:
             raise Terminated() from None

@@ -119,6 +119,13 @@ def run(args: argparse.Namespace) -> int:
         )
     rig_path = Path(args.rig)
     rig = load_rig(rig_path)
+    if rig.spec.sim.stepped:
+        raise InputError(
+            str(rig.path),
+            "sim.speed",
+            "'max' (the stepped clock) runs only in the process of daq run or daq probe; "
+            "a served simulator keeps real time (give a speed factor)",
+        )
     inputs = [rig_path, (rig_path.parent / rig.spec.geometry).resolve()]
     check_outputs(
         [Output(args.endpoints, "--endpoints", is_stale_endpoints)], inputs, force=args.force
