@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import fcntl
+import json
 import logging
 import math
 import os
@@ -154,6 +155,7 @@ def layout(campaign: Campaign, transports: dict[str, str], truth: str | None) ->
         "planned": 0,
         "state": "running",
         "clock_ratio": math.nan,
+        "sim_counts": "{}",
     }
     return Layout(strings=strings, posture_columns=POSTURE_COLUMNS, tables=tables, attrs=attrs)
 
@@ -185,6 +187,7 @@ async def execute(
     locks: list[int] = []
     rec: Recorder | None = None
     runtime: CampaignRuntime | None = None
+    sim_start: dict[str, Any] | None = None
     wall0, clock0 = time.monotonic(), conn.clock.now()
     try:
         kinds = {n: d.driver for n, d in campaign.rig.spec.devices.items()}
@@ -207,6 +210,7 @@ async def execute(
         )
         runtime.progress.done = done
         await runtime.start()
+        sim_start = conn.sim.counts() if conn.sim is not None else None
         if resume:
             runtime.event("resume", "runtime", f"continuing at posture {done + 1}")
         moves = moves_of(plan)
@@ -231,6 +235,9 @@ async def execute(
     finally:
         if runtime is not None:
             await runtime.stop()
+        if rec is not None and sim_start is not None:
+            counts = {"start": sim_start, "end": conn.sim.counts()}
+            _set(rec, "sim_counts", json.dumps(counts))
         if rec is not None:
             wall = time.monotonic() - wall0
             clock = conn.clock.now() - clock0

@@ -143,6 +143,19 @@ class InProcessSim:
             run_forever(self.rig, BusPort(self.bus), self.meter)
         )
 
+    def counts(self) -> dict[str, Any]:
+        """What the simulator did so far, by its own counters: frames sent, servo commands
+        received, bytes written on the meter's present pty, and what faults did (`SimRig.counts`
+        as "what:key")."""
+        rig = self.rig
+        return {
+            "t_rig": rig.t,
+            "frames_sent": rig.frames_sent,
+            "commands_received": rig.commands_received,
+            "meter_bytes": self.meter.bytes_written,
+            "faults": {f"{a}:{b}": n for (a, b), n in sorted(rig.counts.items())},
+        }
+
     async def stop(self) -> None:
         if self.task is not None:
             self.task.cancel()
