@@ -19,8 +19,8 @@ demo: $(STAMP)
 	mkdir -p $(OUT)
 	$(BIN)/daq probe examples/rig.toml
 	$(BIN)/daq check examples/campaign.toml
-	$(BIN)/daq run examples/quick-campaign.toml --out $(OUT)/quick.h5 --force
-	$(BIN)/daq inspect $(OUT)/quick.h5
+	$(BIN)/daq run examples/campaign.toml --out $(OUT)/run.h5 --force
+	$(BIN)/daq inspect $(OUT)/run.h5
 	$(BIN)/daq synth $(OUT)/synth.h5 --model examples/hexaslide.toml --postures 100 --seed 1 --force
 	$(BIN)/daq identify $(OUT)/synth.h5 --holdout 0.2 --seed 1 \
 		--json $(OUT)/identify.json --out-model $(OUT)/identified.toml

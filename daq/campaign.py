@@ -362,9 +362,22 @@ def _read_rig_file(path: Path) -> dict[str, Any]:
     return doc
 
 
+def _either_acquire(doc: dict[str, Any], overrides: tuple[Override, ...]) -> None:
+    """`acquire.duration` and `acquire.samples` exclude each other: one set by --set replaces
+    the other given in the file (both set by --set stay an error)."""
+    acquire = doc.get("acquire")
+    if not isinstance(acquire, dict):
+        return
+    given = {ov.key for ov in overrides}
+    for key, other in (("duration", "samples"), ("samples", "duration")):
+        if f"acquire.{key}" in given and f"acquire.{other}" not in given:
+            acquire.pop(other, None)
+
+
 def _resolve(doc: dict[str, Any], path: Path, overrides: tuple[Override, ...]) -> Campaign:
     base = path.parent
     below_rig = [ov for ov in overrides if ov.parts[0] == "rig" and len(ov.parts) > 1]
+    _either_acquire(doc, overrides)
     apply_overrides(doc, [ov for ov in overrides if ov not in below_rig])
     rig_file = isinstance(doc.get("rig"), str)
     if not rig_file:

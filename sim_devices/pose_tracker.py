@@ -7,8 +7,8 @@ was most of a simulated second's CPU. `PoseTracker` solves them exactly at a ref
 follows the sliders to first order from there (the pose Jacobian and the device's Jacobian at
 the reference), solving again when the sliders leave a span around the reference:
 
-- while any axis's reference moves: SPAN (1 mm), a second-order error of about 1.5 um on a link
-  of 0.69 m (the robot is moving; nothing is measured);
+- while any axis's reference moves: SPAN (3 mm), a second-order error of about 7 um on a link
+  of 0.69 m (the robot is moving; nothing is measured, and the live guard's margins are in mm);
 - once the references have stopped (settling, acquiring): FINE (10 um), an error below 1 nm;
 - when the sliders stop changing altogether: exact (one more solve).
 
@@ -24,7 +24,7 @@ from calib import Geometry, device_readings, forward_kinematics
 from calib.device import device_position_jacobian
 from calib.kinematics import pose_jacobian
 
-SPAN = 1e-3  # m
+SPAN = 3e-3  # m
 FINE = 1e-5  # m
 
 

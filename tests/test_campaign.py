@@ -32,14 +32,22 @@ def sets(*texts: str) -> list:
 
 
 def test_the_example_states_every_default() -> None:
-    """examples/campaign.toml writes out the defaults: besides its name, the posture count and the
-    acquisition time (which resolve to 100 and 0.5 s), it is what a file giving only the rig
-    validates to."""
+    """examples/campaign.toml writes out the defaults: besides its rig, name, posture count, and
+    the four values it marks "this campaign" (motion at the servos' limits, shorter settle and
+    acquisition windows), it is what a file giving only the rig validates to."""
     doc = tomllib.loads(EXAMPLE.read_text())
     spec = CampaignSpec.model_validate(doc)
     bare = CampaignSpec.model_validate({"rig": "rig.toml"})
-    own = {"campaign": {"name"}, "postures": {"count"}, "acquire": {"duration"}}
+    own = {
+        "rig": True,
+        "campaign": {"name"},
+        "postures": {"count"},
+        "acquire": {"duration"},
+        "motion": {"slider_speed", "slider_acceleration"},
+        "settle": {"window"},
+    }
     assert spec.model_dump(exclude=own) == bare.model_dump(exclude=own)
+    assert EXAMPLE.read_text().count("this campaign") == 4 + 1  # the four, and the header's word
     assert set(spec.faults.rules()) == set(FAULT_KINDS.values())
 
 
@@ -47,9 +55,10 @@ def test_example_resolves(tmp_path: Path) -> None:
     c = load_campaign(EXAMPLE)
     p = c.spec.postures
     assert (p.count, p.seed, p.strategy) == (100, 1, "optimal")
-    assert c.spec.acquire.duration == 0.5
+    assert c.spec.acquire.duration == 0.3
     assert c.rig.spec.backend == "sim" and c.nominal.name == "HexaSlide"
-    assert [x.name for x in c.inputs] == ["campaign.toml", "rig.toml", "hexaslide.toml"]
+    assert c.rig.spec.sim.stepped
+    assert [x.name for x in c.inputs] == ["campaign.toml", "sim-rig.toml", "hexaslide.toml"]
     spec = c.plan_spec()
     assert spec.postures.count == 100 and spec.limits.model_error.lateral == 0.04
     assert spec.adapt is None and spec.return_home

@@ -134,7 +134,7 @@ def test_check_the_example_and_write_the_plan(work: Path) -> None:
     # file it names), not even with --force
     r = daq(str(EXAMPLES / "campaign.toml"), "--plan-out", "plan.csv", "-q", cwd=work)
     assert r.returncode == 2 and "exists; use --force" in r.stderr
-    rig = EXAMPLES / "rig.toml"
+    rig = EXAMPLES / "sim-rig.toml"  # the campaign's rig file
     before = rig.read_bytes()
     r = daq(str(EXAMPLES / "campaign.toml"), "--plan-out", str(rig), "--force", cwd=work)
     assert r.returncode == 2 and "is one of this command's inputs" in r.stderr
