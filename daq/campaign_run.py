@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import fcntl
+import functools
 import json
 import logging
 import math
@@ -28,13 +29,13 @@ from typing import Any
 import h5py
 import numpy as np
 
-from calib import InputError
+from calib import InputError, inverse_kinematics
 from daq import __version__
-from daq.boundary import CommandFaultError
 from daq.campaign import Campaign
 from daq.fault_policy import FaultPolicy, Rule
 from daq.hdf5_guard import call_with_deadline
 from daq.recorder import Column, Layout, Recorder, can_columns, event_columns, serial_columns
+from daq.recovery import approach
 from daq.runtime import (
     POSTURE_COLUMNS,
     CampaignRuntime,
@@ -65,17 +66,20 @@ TRAJECTORY_COLUMNS = [
     Column("t_host", "f8", (), "s"),
     Column("move", "i8"),
     Column("sliders", "f8", (6,), "m"),
+    Column("kind", "S16"),  # setpoint, hold, retreat, again, approach
 ]
 
 
 def moves_of(plan: Plan) -> list[Move]:
     """The runtime's moves: move k ends at posture k; a last move returns home if planned."""
     mv = plan.moves
+    starts = inverse_kinematics(plan.model, mv.start)
     out = []
     for k in range(len(mv)):
         a, b = int(mv.setpoint_offsets[k]), int(mv.setpoint_offsets[k + 1])
         pose = plan.poses[k] if k < len(plan) else mv.end[k]
-        out.append(Move(k, np.asarray(pose), mv.setpoint_time[a:b], mv.setpoint_sliders[a:b]))
+        t, q = mv.setpoint_time[a:b], mv.setpoint_sliders[a:b]
+        out.append(Move(k, np.asarray(pose), t, q, starts[k]))
     return out
 
 
@@ -206,7 +210,12 @@ async def execute(
             rec.set_attr("planned", len(plan))
         done = rec.n_postures
         runtime = CampaignRuntime(
-            conn, roles, rec, runtime_options(campaign), on_progress=on_progress
+            conn,
+            roles,
+            rec,
+            runtime_options(campaign),
+            on_progress=on_progress,
+            approach=functools.partial(approach, plan),
         )
         runtime.progress.done = done
         await runtime.start()
@@ -215,11 +224,7 @@ async def execute(
             runtime.event("resume", "runtime", f"continuing at posture {done + 1}")
         moves = moves_of(plan)
         if done < len(plan):
-            # a resumed run first travels straight to where the remaining postures begin
-            if resume and done > 0 and not await runtime.travel(_direct(plan, done)):
-                raise CommandFaultError(
-                    f"resuming: the axes did not reach posture {done + 1} (data kept)"
-                )
+            # a resumed run's first move begins with an approach from wherever the axes stand
             await runtime.run(moves[done : len(plan)])
         for home in moves[len(plan) :]:
             if not await runtime.travel(home):
@@ -270,15 +275,6 @@ def _set(rec: Recorder, key: str, value: Any) -> None:
         rec.set_attr(key, value)
     except Exception:  # a closing file must still be closed; the attribute is informative
         log.warning("could not set %s on the run file", key)
-
-
-def _direct(plan: Plan, done: int) -> Move:
-    """For a resumed run: back to the posture before the next one (where its planned move
-    starts), from wherever the killed run left the axes on that move: one setpoint, whose speed
-    and acceleration the servo controllers limit. Not checked against the subspace: the axes are
-    on (or at the start of) the planned move, whose every setpoint was checked."""
-    q = plan.sliders[done - 1]
-    return Move(done - 1, plan.poses[done - 1], np.array([0.0]), q[None])
 
 
 def recorded_plan(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

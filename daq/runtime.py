@@ -102,6 +102,7 @@ class Move:
     pose_cmd: np.ndarray  # (6,) m, rad
     times: np.ndarray  # (M,) clock s from the move's start
     sliders: np.ndarray  # (M, 6) m
+    start_sliders: np.ndarray | None = None  # (6,) m: where the move starts (not a setpoint)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -175,8 +176,12 @@ class CampaignRuntime:
         options: RuntimeOptions,
         *,
         on_progress: Callable[[Progress], None] | None = None,
+        approach: Callable[[Move, np.ndarray], Move] | None = None,
     ) -> None:
+        """approach(move, sliders_now): a checked move to where `move` ends, for axes that do not
+        stand at its start (`daq.recovery.approach` on the campaign's plan)."""
         self.conn, self.roles, self.rec, self.opt = conn, roles, recorder, options
+        self.approach = approach
         self.clock = conn.clock
         self.servo = conn.drivers[roles.servo]
         self.on_progress = on_progress
@@ -288,31 +293,91 @@ class CampaignRuntime:
             self.rec.maybe_flush()
 
     # -- one posture ----------------------------------------------------------------------------
-    async def _move(self, move: Move) -> str | None:
-        """Stream the setpoints; returns "GuardStop" if the guard stopped the motion."""
+    def _send(self, q: Sequence[float], move: int, kind: str, *, clear_fault: bool = False) -> None:
+        """Command the axes and record the command in /trajectory (every command is recorded:
+        `kind` is setpoint, hold, retreat, again or approach)."""
+        q = [float(x) for x in q]
+        self.servo.command(q, clear_fault=clear_fault)
+        self.rec.add(
+            "trajectory",
+            {
+                "t_clock": self.clock.now(),
+                "t_host": time.time(),
+                "move": move,
+                "sliders": np.asarray(q, dtype=float),
+                "kind": kind,
+            },
+        )
+
+    async def _move(self, move: Move, kind: str = "setpoint", *, guard: bool = True) -> str | None:
+        """Stream the setpoints; returns "GuardStop" if the guard stopped the motion (the axes
+        are then held where they are). `guard=False`: unwatched (a retreat goes back along the
+        path the axes just came, away from what stopped them)."""
         t0 = self.clock.now()
         for t_rel, q in zip(move.times, move.sliders, strict=True):
             delay = t0 + float(t_rel) - self.clock.now()
             if delay > 0:
                 await self.clock.sleep(delay)
-            reason = self._guard()
+            reason = self._guard() if guard else ""
             if reason:
-                held = [self._latest_value(dc) for dc in self.roles.sliders]
-                if all(v is not None for v in held):
-                    self.servo.command(held)
+                held = self._sliders_now()
+                if held is not None:
+                    self._send(held, move.index, "hold")
                 self.event("GuardStop", "runtime", reason)
                 return "GuardStop"
-            self.servo.command([float(x) for x in q])
-            self.rec.add(
-                "trajectory",
-                {
-                    "t_clock": self.clock.now(),
-                    "t_host": time.time(),
-                    "move": move.index,
-                    "sliders": np.asarray(q, dtype=float),
-                },
-            )
+            self._send(q, move.index, kind)
         return None
+
+    def _sliders_now(self) -> np.ndarray | None:
+        values = [self._latest_value(dc) for dc in self.roles.sliders]
+        if any(v is None for v in values):
+            return None
+        return np.array(values, dtype=float)
+
+    def _from_here(self, move: Move) -> Move:
+        """`move`, or when the axes do not stand at its start (within ON_PATH), a checked move
+        from where they stand to where it ends (`approach`, given by the campaign); a move
+        without a start, or a runtime without `approach`, is taken as it is."""
+        from daq.recovery import ON_PATH
+
+        here = self._sliders_now()
+        if self.approach is None or move.start_sliders is None or here is None:
+            return move
+        off = float(np.max(np.abs(here - move.start_sliders)))
+        if off <= ON_PATH:
+            return move
+        try:
+            instead = self.approach(move, here)
+        except ValueError as exc:  # PlanError
+            raise CommandFaultError(
+                f"move {move.index + 1}: the axes stand {off * 1e3:.1f} mm from its start and no "
+                f"checked move leads from there ({exc}); stopped (data kept)"
+            ) from None
+        self.event(
+            "approach", "runtime", f"move {move.index + 1}: {off * 1e3:.1f} mm from its start"
+        )
+        return instead
+
+    async def _retreat(self, move: Move) -> None:
+        """After a guard stop: back along the move's own setpoints to its start (CommandFaultError
+        when the axes are not on its path or do not get there)."""
+        from daq.recovery import retreat
+
+        here = self._sliders_now()
+        back = None if here is None else retreat(move, here)
+        if back is None:
+            raise CommandFaultError(
+                f"move {move.index + 1}: after the guard stop the axes are not on the planned "
+                "path; stopped (data kept)"
+            )
+        self.event("retreat", "runtime", f"move {move.index + 1}: back along its setpoints")
+        if await self._move(back, "retreat", guard=False) or not await self._until(
+            self.servo.in_position, self.opt.in_position_timeout_s
+        ):
+            raise CommandFaultError(
+                f"move {move.index + 1}: the axes did not get back along the planned path; "
+                "stopped (data kept)"
+            )
 
     def _latest_value(self, dc: tuple[str, str]) -> float | None:
         r = self.conn.drivers[dc[0]].latest(dc[1])
@@ -391,15 +456,18 @@ class CampaignRuntime:
         """Measure one posture, with the fault policy's retries; records its row. Returns valid."""
         self._posture = move.index
         attempt = 0
+        retreated = False
         while True:
             t_start = self.clock.now()
             kinds: list[str] = []
             stopped = None
-            if attempt == 0:
+            if attempt == 0 or retreated:
+                retreated = False
+                move = self._from_here(move)
                 stopped = await self._move(move)
             elif not self._at(move):
-                # a retry starts near the move's end: command the end, not the move again
-                self.servo.command([float(x) for x in move.sliders[-1]])
+                # a retry after the move ended: the axes are near its end, command it again
+                self._send(move.sliders[-1], move.index, "again")
             if stopped:
                 kinds.append(stopped)
             elif not await self._until(self.servo.in_position, self.opt.in_position_timeout_s):
@@ -431,9 +499,12 @@ class CampaignRuntime:
                     f"posture {move.index + 1}: {detail}; the fault policy aborts the campaign "
                     "(data kept: resume with daq run --resume)"
                 )
+            if stopped:  # held part-way: back to the move's start before anything else
+                await self._retreat(move)
+                retreated = True
             if action == "skip":
                 self._record(move, stats, settle_s, attempt, f"skip:{detail}", valid=False)
-                return False
+                return False  # (after a retreat the next move begins with an approach)
             if action == "pause":
                 self.event("pause", "runtime", detail)
                 healthy = await self._until(self._healthy, self.opt.policy.pause_timeout_s)
@@ -447,7 +518,7 @@ class CampaignRuntime:
             self.progress.retried += 1
             self.event("retry", "runtime", f"attempt {attempt + 1}")
             if self.servo.faults():
-                self.servo.command(list(move.sliders[-1]), clear_fault=True)
+                self._send(move.sliders[-1], move.index, "again", clear_fault=True)
 
     def _at(self, move: Move) -> bool:
         return (
@@ -509,6 +580,7 @@ class CampaignRuntime:
         event says so and the caller decides). A guard stop is a fault (CommandFaultError).
         """
         self._posture = move.index
+        move = self._from_here(move)
         stopped = await self._move(move)
         if stopped:
             raise CommandFaultError(f"move {move.index + 1}: the guard stopped it ({stopped})")
@@ -516,7 +588,8 @@ class CampaignRuntime:
             if await self._until(self.servo.in_position, self.opt.in_position_timeout_s):
                 return True
             self.event("InPositionTimeout", "runtime", f"move {move.index + 1}, try {attempt + 1}")
-            self.servo.command(list(move.sliders[-1]), clear_fault=bool(self.servo.faults()))
+            faulted = bool(self.servo.faults())
+            self._send(move.sliders[-1], move.index, "again", clear_fault=faulted)
         return False
 
     async def run(self, moves: Sequence[Move]) -> Progress:
