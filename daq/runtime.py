@@ -346,6 +346,9 @@ class CampaignRuntime:
         off = float(np.max(np.abs(here - move.start_sliders)))
         if off <= ON_PATH:
             return move
+        if len(move.sliders) and np.max(np.abs(here - move.sliders[-1])) <= ON_PATH:
+            # already where the move ends (a resumed run's way home from home): nothing to do
+            return Move(move.index, move.pose_cmd, move.times[:0], move.sliders[:0], here)
         try:
             instead = self.approach(move, here)
         except ValueError as exc:  # PlanError
