@@ -89,10 +89,12 @@ def _resumed(path: Path) -> tuple[Any, Any]:
         raise InputError(
             str(path), "/plan", "the campaign it records no longer gives the same plan"
         )
-    if len(run.measurements) >= len(plan):
+    if len(run.measurements) >= len(plan) and run.attrs.get("state") == "complete":
         raise InputError(
             str(path), "/postures", f"the run is finished ({len(plan)} of {len(plan)} postures)"
         )
+    # every posture in, but stopped before its end (the way home, the identification): a resume
+    # finishes those
     return campaign, plan
 
 
@@ -133,7 +135,15 @@ def run(args: argparse.Namespace) -> int:
         assert task is not None
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, lambda s=sig: (stop_signal.append(s), task.cancel()))
-        return await execute(campaign, plan, out, resume=bool(args.resume), on_progress=display)
+        # opt-in: HEXDAQ_LOOP_LAG=PATH.json measures the event loop's lag (daq/loop_lag.py)
+        from daq import loop_lag
+
+        lag = loop_lag.from_environment([*campaign.inputs, out])
+        try:
+            return await execute(campaign, plan, out, resume=bool(args.resume), on_progress=display)
+        finally:
+            if lag is not None:
+                lag.finish()
 
     try:
         with display:
