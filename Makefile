@@ -36,6 +36,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/identify.py
 	$(BIN)/python benchmarks/transport.py --seconds 60
 	$(BIN)/python benchmarks/plan.py
+	$(BIN)/python benchmarks/campaign.py
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache .ruff_cache .hypothesis
