@@ -1,0 +1,53 @@
+"""A run stopped after its last posture (on its way home, or before the identification) is
+resumed to its end; a finished run is not."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+
+ROOT = Path(__file__).resolve().parent.parent
+EXAMPLES = ROOT / "examples"
+
+
+def daq(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "daq.cli", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+def test_a_run_stopped_after_its_last_posture_resumes_to_its_end(tmp_path: Path) -> None:
+    sets = ["--set", "postures.count=16", "--set", "rig.sim.speed=max", "-q"]
+    r = daq(
+        "run",
+        str(EXAMPLES / "quick-campaign.toml"),
+        "--out",
+        "run.h5",
+        "--no-identify",
+        *sets,
+        cwd=tmp_path,
+    )
+    assert r.returncode == 0, r.stderr
+    run = tmp_path / "run.h5"
+    with h5py.File(run, "r+") as f:
+        assert f.attrs["state"] == "complete" and "calibration" not in f
+        f.attrs["state"] = "stopped"  # as a run killed between its last posture and its end
+        n = len(f["postures/valid"])
+    assert n == 16
+    r = daq("run", "--resume", str(run), "-q", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    with h5py.File(run, "r") as f:
+        assert f.attrs["state"] == "complete"
+        assert len(f["postures/valid"]) == 16  # nothing measured again
+        assert "calibration" in f  # the identification ran and was saved
+        kinds = [k.decode() for k in f["events/kind"][()]]
+    assert "resume" in kinds
+    r = daq("run", "--resume", str(run), cwd=tmp_path)
+    assert r.returncode == 2 and "the run is finished (16 of 16 postures)" in r.stderr
