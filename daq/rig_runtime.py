@@ -4,8 +4,19 @@ hardware behind them chosen by `backend` alone.
 - `hardware`: the transports as the rig file writes them (a socketcand daemon, SocketCAN, a USB
   serial adapter...).
 - `sim`: a simulated rig in this process on a python-can virtual bus and a pty.
-- `sim-process`: `daq sim serve` in a child process; the endpoints file it writes names the
-  socketcand hub and the pty.
+- `sim-process`: `daq sim serve` in a child process, serving the rig exactly as resolved (with
+  `--set rig.*` overrides or a campaign's inline `[rig]`): the parent writes that rig document
+  into its private temporary directory and serves it; the endpoints file the child writes names
+  the socketcand hub and the pty. The clock runs at the speed the child reports (the endpoints
+  file's `speed`), which must be the rig's `sim.speed`.
+
+A served simulator's speed is the clock's: `connect` with `endpoints` (`daq probe --endpoints`)
+runs at the endpoints file's `speed`, whatever the rig file's `[sim]` says (a warning tells a
+difference). The sim-process child is owned through its standard input (`daq sim serve --owned`):
+closing that pipe ends it quietly; Ctrl-C at the terminal reaches only the parent, which ends the
+child itself; a child that does not stop within its grace is terminated (and says so), then
+killed. What the child prints on stderr (a real failure, a simulator falling behind) reaches the
+user unfiltered.
 
 Every transport opens within its retry policy (`drivers.connect`); one that cannot is reported
 as InputError naming the rig file and `transports.NAME` (exit status 2: nothing was acquired).
@@ -20,6 +31,7 @@ import asyncio
 import contextlib
 import json
 import logging
+import math
 import os
 import stat
 import subprocess
@@ -28,6 +40,8 @@ import tempfile
 from collections.abc import Coroutine
 from pathlib import Path
 from typing import Any, TypeVar
+
+import tomli_w
 
 from calib import InputError
 from daq.rigfile import CanTransportSpec, Rig, SerialTransportSpec
@@ -45,7 +59,9 @@ T = TypeVar("T")
 
 
 class ConnectedRig:
-    """Open transports and drivers of a rig; `close` undoes everything, in order."""
+    """Open transports and drivers of a rig; `close` undoes everything, in order. `endpoints`
+    are those connected to (a served simulator's, the in-process one's, or None: the rig file's
+    transports)."""
 
     def __init__(self, rig: Rig, clock: Clock) -> None:
         self.rig, self.clock = rig, clock
@@ -53,6 +69,7 @@ class ConnectedRig:
         self.drivers: dict[str, Driver] = {}
         self.sim: Any = None
         self.child: subprocess.Popen[bytes] | None = None
+        self.endpoints: dict[str, Any] | None = None
         self.workdir = tempfile.TemporaryDirectory(prefix="hexdaq-")
 
     async def close(self) -> None:
@@ -69,27 +86,54 @@ class ConnectedRig:
         self.workdir.cleanup()
 
 
-async def _end_child(child: subprocess.Popen[bytes], grace: float = 5.0) -> None:
-    """Terminate a child process, waiting for it (without blocking the loop) `grace` s before
-    killing it."""
-    if child.poll() is None:
-        child.terminate()
+async def _wait_exit(child: subprocess.Popen[bytes], seconds: float) -> bool:
+    """Whether the child has exited within `seconds` (polled without blocking the loop)."""
     loop = asyncio.get_running_loop()
-    deadline = loop.time() + grace
+    deadline = loop.time() + seconds
     while child.poll() is None and loop.time() < deadline:
         await asyncio.sleep(0.02)
-    if child.poll() is None:
-        child.kill()
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            child.wait(1.0)
+    return child.poll() is not None
+
+
+async def _end_child(
+    child: subprocess.Popen[bytes], grace: float = 5.0, *, terminate: bool = True
+) -> None:
+    """End a `daq sim serve --owned` child: close its standard input (it stops quietly), wait
+    `grace` s, then terminate it (it says so on stderr: this was not meant to happen) and after
+    one more second kill it; `terminate=False` kills it at once after the grace (a child still
+    starting up, whose temporary files go with the parent's directory). A child that had already
+    exited with a failure is logged (its own message went to stderr when it failed)."""
+    if child.poll() is not None:
+        if child.returncode != 0:
+            log.warning(
+                "daq sim serve (pid %d) had exited with status %d", child.pid, child.returncode
+            )
+        return
+    if child.stdin is not None:
+        with contextlib.suppress(OSError):
+            child.stdin.close()
+    if await _wait_exit(child, grace):
+        return
+    if terminate:
+        log.warning(
+            "daq sim serve (pid %d) did not stop within %g s; terminating it", child.pid, grace
+        )
+        child.terminate()
+        if await _wait_exit(child, 1.0):
+            return
+    child.kill()
+    await _wait_exit(child, 1.0)
 
 
 def _die_with_parent() -> None:
-    """In the child, before exec: have the kernel send SIGTERM when the parent dies (Linux), so a
-    `daq run` killed with SIGKILL leaves no simulator behind. Elsewhere, nothing is done."""
+    """In the child, before exec: ignore SIGINT (a terminal's Ctrl-C is the parent's to handle,
+    even while the child starts up), and have the kernel send SIGTERM when the parent dies
+    (Linux), so a `daq run` killed with SIGKILL leaves no simulator behind; elsewhere only the
+    parent's end of the child's stdin closing ends it (as it does an `--owned` server)."""
     import ctypes
     import signal
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
@@ -97,9 +141,31 @@ def _die_with_parent() -> None:
         pass
 
 
+def served_rig_document(rig: Rig) -> dict[str, Any]:
+    """The rig as resolved (every `--set rig.*` applied, defaults filled in), as a rig-file
+    document whose `geometry` is an absolute path: what a sim-process child serves."""
+    doc = rig.spec.model_dump(mode="python", exclude_none=True)
+    doc["geometry"] = str((rig.path.parent / rig.spec.geometry).resolve())
+    return doc
+
+
+def _served_speed(rig: Rig) -> float:
+    speed = rig.spec.sim.speed
+    assert not isinstance(speed, str)  # "max" needs backend "sim" (refused by the rig file)
+    return speed
+
+
 async def _spawn_serve(
     rig: Rig, workdir: Path, timeout: float = 30.0
 ) -> tuple[subprocess.Popen[bytes], dict[str, Any]]:
+    """Start `daq sim serve --owned` on the resolved rig (written to `workdir/rig.toml`) and wait
+    for its endpoints; InputError (naming the rig and `backend`) if it exits or does not publish
+    them within `timeout` s, or publishes a speed other than the rig's."""
+    served = workdir / "rig.toml"
+    served.write_text(
+        f"# the rig served for {rig.path} as resolved\n" + tomli_w.dumps(served_rig_document(rig)),
+        encoding="utf-8",
+    )
     endpoints = workdir / "endpoints.json"
     child = subprocess.Popen(
         [
@@ -108,11 +174,12 @@ async def _spawn_serve(
             "daq.cli",
             "sim",
             "serve",
-            str(rig.path),
+            str(served),
             "--endpoints",
             str(endpoints),
+            "--owned",
         ],
-        stdin=subprocess.DEVNULL,
+        stdin=subprocess.PIPE,
         preexec_fn=_die_with_parent,
     )
     loop = asyncio.get_running_loop()
@@ -128,10 +195,34 @@ async def _spawn_serve(
                     str(rig.path), "backend", "daq sim serve did not publish its endpoints"
                 )
             await asyncio.sleep(0.05)
-        return child, read_endpoints(endpoints)
+        doc = read_endpoints(endpoints)
+        if doc["speed"] != _served_speed(rig):
+            raise InputError(
+                str(rig.path),
+                "backend",
+                f"daq sim serve runs at speed {doc['speed']:g}, not at the rig's sim.speed = "
+                f"{_served_speed(rig):g}",
+            )
+        return child, doc
     except BaseException:
-        await _end_child(child, grace=1.0)
+        await _end_child(child, grace=1.0, terminate=False)
         raise
+
+
+def check_speed(doc: dict[str, Any], path: str | Path) -> float:
+    """The `speed` of an endpoints file (the served simulator's clock speed factor); InputError
+    naming the file and `speed` if it is missing or not a number in (0, 1000]."""
+    speed = doc.get("speed")
+    if "speed" not in doc:
+        raise InputError(str(path), "speed", "missing (the served simulator's clock speed)")
+    if not (
+        isinstance(speed, int | float)
+        and not isinstance(speed, bool)
+        and math.isfinite(speed)
+        and 0 < speed <= 1000
+    ):
+        raise InputError(str(path), "speed", f"expected a number in (0, 1000], got {speed!r}")
+    return float(speed)
 
 
 def read_endpoints(path: str | Path) -> dict[str, Any]:
@@ -156,21 +247,40 @@ def read_endpoints(path: str | Path) -> dict[str, Any]:
         raise InputError(str(path), "can", "expected an object with an 'interface'")
     if not isinstance(doc["serial"], str):
         raise InputError(str(path), "serial", "expected the path of the serial port")
+    doc["speed"] = check_speed(doc, path)
     return doc
 
 
 def rig_clock(rig: Rig, endpoints: dict[str, Any] | None = None) -> Clock:
-    """The clock a rig runs on: the stepped clock for `sim.speed = "max"` (on the running loop,
-    which must be a SteppedLoop: see `run_loop`), real time on hardware or against a served
-    simulator's endpoints when the rig asks for the stepped clock, else real time scaled by
-    `sim.speed`."""
+    """The clock a rig runs on: against a served simulator's endpoints, real time scaled by the
+    endpoints file's `speed` (the simulator's, whatever the rig file says); else the stepped
+    clock for `sim.speed = "max"` (on the running loop, which must be a SteppedLoop: see
+    `run_loop`), real time on hardware, real time scaled by `sim.speed` otherwise."""
     s = rig.spec.sim
+    if endpoints is not None and "speed" in endpoints:
+        return ScaledClock(endpoints["speed"])
     if rig.spec.backend == "hardware" or (s.stepped and endpoints is not None):
         return ScaledClock(1.0)
     if s.stepped:
         return SteppedClock()
     assert not isinstance(s.speed, str)
     return ScaledClock(s.speed)
+
+
+def _warn_speed(rig: Rig, endpoints: dict[str, Any]) -> None:
+    """One warning when a simulated rig file's `sim.speed` is not the served simulator's (the
+    clock follows the served one); a hardware rig file's [sim] table is not used at all."""
+    if rig.spec.backend == "hardware" or "speed" not in endpoints:
+        return
+    ours, served = rig.spec.sim.speed, endpoints["speed"]
+    if ours != served:
+        said = f"'{ours}'" if isinstance(ours, str) else f"{ours:g}"
+        log.warning(
+            "the clock runs at %gx, the served simulator's speed; %s says sim.speed = %s",
+            served,
+            rig.path,
+            said,
+        )
 
 
 def run_loop(rig: Rig, main: Coroutine[Any, Any, T], endpoints: dict | None = None) -> T:
@@ -186,7 +296,8 @@ async def connect(
 ) -> ConnectedRig:
     """Open every transport and driver of the rig (starting its simulator when asked to).
 
-    `endpoints` (from `daq sim serve`) overrides the transports with a running simulator's.
+    `endpoints` (from `daq sim serve`) overrides the transports with a running simulator's, and
+    sets the clock's speed to its `speed` (unless `clock` is given).
     Bad configuration, or a transport that cannot be opened, raises InputError naming the rig
     file and the key.
     """
@@ -197,6 +308,8 @@ async def connect(
         except SettingsError as exc:
             key = f"devices.{name}.settings.{exc.key}"
             raise InputError(str(rig.path), key, exc.problem) from None
+    if endpoints is not None and clock is None:
+        _warn_speed(rig, endpoints)
     clock = clock or rig_clock(rig, endpoints)
     conn = ConnectedRig(rig, clock)
     try:
@@ -208,6 +321,7 @@ async def connect(
             endpoints = conn.sim.endpoints()
         elif endpoints is None and spec.backend == "sim-process":
             conn.child, endpoints = await _spawn_serve(rig, Path(conn.workdir.name))
+        conn.endpoints = endpoints
         for name, t in spec.transports.items():
             key = f"transports.{name}"
             if isinstance(t, CanTransportSpec):

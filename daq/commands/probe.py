@@ -34,7 +34,7 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
         "--endpoints",
         type=types.path,
         metavar="FILE.json",
-        help="connect to a running `daq sim serve`",
+        help="connect to a running `daq sim serve` (its clock speed is the probe's)",
     )
     s.set_defaults(func=run)
 
@@ -44,12 +44,14 @@ MAX_ENDPOINTS_BYTES = 65536
 
 def read_endpoints(path: str) -> dict[str, Any]:
     """The endpoints file of a running `daq sim serve`, read defensively and checked before any
-    connection: `can` (python-can settings), `serial` (the path of the meter's pty)."""
+    connection: `can` (python-can settings), `serial` (the path of the meter's pty), `speed`
+    (the served simulator's clock speed factor, which the probe's clock then runs at)."""
     import os
     import stat
 
     from calib import InputError
     from calib.files import file_kind, load_json
+    from daq.rig_runtime import check_speed
 
     doc = load_json(path, limit=MAX_ENDPOINTS_BYTES)
     if not isinstance(doc, dict):
@@ -81,6 +83,7 @@ def read_endpoints(path: str) -> dict[str, Any]:
         ) from None
     if not stat.S_ISCHR(mode):
         raise InputError(path, "serial", f"{serial} is {file_kind(mode)}, expected a terminal")
+    doc["speed"] = check_speed(doc, path)
     return doc
 
 

@@ -8,6 +8,13 @@ its geometry file). The pty is published as a symlink `FILE.lvdt.pty` beside it,
 replace a symlink into /dev/pts (a previous server's), or with `--force` a regular file that is
 not an input. Both are removed on exit only if they are still the ones this server made. SIGINT
 and SIGTERM end the server with exit status 130.
+
+`--owned` (how `daq run` and `daq probe` start a sim-process child): the server belongs to the
+process at the other end of its standard input, a pipe. When that input ends (the owner closed
+it, or died) the server stops quietly with exit status 0; SIGINT is ignored (a terminal's Ctrl-C
+reaches the owner too, which then ends the server itself). SIGTERM still ends it with its line on
+stderr and exit status 130: that is not how an owner stops it. Standard input that cannot be
+watched (a regular file, /dev/null) is refused.
 """
 
 from __future__ import annotations
@@ -35,6 +42,11 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
         help="where to publish the endpoints",
     )
     s.add_argument("--force", action="store_true", help="replace FILE.json whatever it holds")
+    s.add_argument(
+        "--owned",
+        action="store_true",
+        help="stop quietly when standard input (a pipe) ends; ignore SIGINT",
+    )
     s.set_defaults(func=run)
 
 
@@ -132,13 +144,18 @@ def run(args: argparse.Namespace) -> int:
     )
     check_pty_link(pty_link_path(out), inputs, force=args.force)
     got: list[int] = []
+    if args.owned:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     async def main() -> None:
         loop = asyncio.get_running_loop()
         task = asyncio.current_task()
         assert task is not None
-        for sig in (signal.SIGTERM, signal.SIGINT):
+        signals = (signal.SIGTERM,) if args.owned else (signal.SIGTERM, signal.SIGINT)
+        for sig in signals:
             loop.add_signal_handler(sig, lambda s=sig: (got.append(s), task.cancel()))
+        if args.owned:
+            watch_owner(loop, task.cancel)  # the owner is gone: a quiet end, status 0
         await serve(rig, out)
 
     with contextlib.suppress(asyncio.CancelledError):
@@ -148,3 +165,32 @@ def run(args: argparse.Namespace) -> int:
     if got:
         raise KeyboardInterrupt()
     return 0
+
+
+def watch_owner(loop: Any, on_end: Any) -> None:
+    """Call `on_end()` once standard input reaches end of file (whatever is read before is
+    discarded). InputError if standard input cannot be watched by the event loop."""
+    import sys
+
+    from calib import InputError
+
+    refused = InputError("--owned", "", "standard input must be a pipe held by the owner")
+    if sys.stdin is None:
+        raise refused
+    fd = sys.stdin.fileno()
+
+    def readable() -> None:
+        try:
+            data = os.read(fd, 4096)
+        except BlockingIOError:
+            return
+        except OSError:
+            data = b""
+        if not data:
+            loop.remove_reader(fd)
+            on_end()
+
+    try:
+        loop.add_reader(fd, readable)
+    except (PermissionError, ValueError, OSError):  # regular files and /dev/null do not poll
+        raise refused from None
