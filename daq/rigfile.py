@@ -130,6 +130,8 @@ class SimSpec(Strict):
     noise: NoiseSpec = Field(default_factory=NoiseSpec)
     encoder_start_counts: int = 0
     rotary_start_counts: int = 0
+    # the device link's U joints: their tilt limit, deg (past it the rig overtravels)
+    u_joint_limit_deg: Annotated[float, Field(gt=0.0, le=90.0, allow_inf_nan=False)] = 25.0
     faults: list[FaultSpec] = Field(default_factory=list)
 
     @field_validator("speed", mode="before")

@@ -109,6 +109,7 @@ def sim_config(rig: Any) -> Any:
         boards=boards,
         sensors=sensors,
         faults=faults,
+        u_joint_limit_deg=s.u_joint_limit_deg,
     )
 
 
@@ -145,14 +146,15 @@ class InProcessSim:
 
     def counts(self) -> dict[str, Any]:
         """What the simulator did so far, by its own counters: frames sent, servo commands
-        received, bytes written on the meter's present pty, and what faults did (`SimRig.counts`
-        as "what:key")."""
+        received, bytes written on the meter's present pty, overtravels, and what faults and limits
+        did (`SimRig.counts` as "what:key")."""
         rig = self.rig
         return {
             "t_rig": rig.t,
             "frames_sent": rig.frames_sent,
             "commands_received": rig.commands_received,
             "meter_bytes": self.meter.bytes_written,
+            "overtravel": len(rig.overtravels),
             "faults": {f"{a}:{b}": n for (a, b), n in sorted(rig.counts.items())},
         }
 

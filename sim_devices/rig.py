@@ -10,6 +10,15 @@ device's readings follow at `pose_hz` (250 Hz): while the robot moves they lag b
 and are first-order between exact solutions (`PoseTracker`), at rest they are exact. Frames are
 encoded through the shared DBC. The true geometry lives here and is never sent anywhere.
 
+Mechanical limits (`sim_devices.limits`): a servo target outside its slider's stroke is refused -
+the axis stays where it is and latches a servo fault, cleared by CLEAR_FAULT like an injected
+one. Past an end stop of the measurement device (the LVDT's range, a U joint's tilt limit), or
+where the true robot cannot assemble, the rig overtravels: every axis trips (a latched servo
+fault) and is put back where it stood at the last pose update inside the limits (at most one
+pose period of travel, 200 um at full speed), so the true pose never leaves them (near an end
+stop the pose follows the sliders exactly, not to first order, so that the stop is judged on
+the exact pose); each overtravel is logged once with the true pose and kept in `overtravels`.
+
 Not simulated: CAN arbitration, bus load limits and error frames (a virtual or socketcand bus
 carries any rate), electrical noise on the wires, the boards' own clocks drifting.
 """
@@ -32,7 +41,7 @@ from calib import Geometry, inverse_kinematics
 from drivers.clock import Clock, wall_map
 from drivers.conversions import format_panel_line
 from drivers.dbc import load_database
-from sim_devices import servo
+from sim_devices import limits, servo
 from sim_devices.faults import Fault, FaultSet
 from sim_devices.pose_tracker import PoseTracker
 from sim_devices.pty_meter import PtyPort
@@ -106,6 +115,7 @@ class SimConfig:
     sensors: SensorModel = dataclasses.field(default_factory=SensorModel)
     servo: servo.ServoParams = dataclasses.field(default_factory=servo.ServoParams)
     faults: tuple[Fault, ...] = ()
+    u_joint_limit_deg: float = limits.DEFAULT_U_JOINT_LIMIT_DEG
 
 
 class SimRig:
@@ -113,8 +123,11 @@ class SimRig:
 
     `counts` tells what faults did, for tests to compare with what the drivers saw: frames
     ("dropped", key), ("silent", key) and ("duplicated", key) by sequence key (enc0..enc5, rot,
-    adc, servo0..servo5), and meter lines written, ("meter", "ok" | "garbled" | "partial");
-    `meter_lines` the lines on the present pty, each with the byte count at its end.
+    adc, servo0..servo5), meter lines written, ("meter", "ok" | "garbled" | "partial"), servo
+    targets refused outside the stroke, ("stroke", servoK), and overtravels by limit,
+    ("overtravel", name) (names in `sim_devices.limits`); `meter_lines` the lines on the present
+    pty, each with the byte count at its end; `overtravels` every overtravel as (rig time, limit
+    name, true pose (6,) where the axes stopped).
     """
 
     CATCH_UP = 20  # ticks simulated at most before other tasks get a turn
@@ -137,6 +150,11 @@ class SimRig:
         lam0 = inverse_kinematics(nominal, home[None])[0]
         self.axes = [servo.ServoState(target=float(x), ref=float(x)) for x in lam0]
         self.pose = home.copy()
+        self.limits = limits.DeviceLimits.of(truth, config.u_joint_limit_deg)
+        self._near = self.limits.tightened(limits.NEAR_LVDT, limits.NEAR_TILT)
+        self.overtravels: list[tuple[float, str, np.ndarray]] = []
+        self.counts: collections.Counter[tuple[str, str]] = collections.Counter()
+        self._ok_sliders = self.sliders()  # where the last pose inside the limits was
         self._tracker = PoseTracker(truth, home)
         self._readings = (0.0, 0.0, 0.0)
         self.t = 0.0
@@ -170,12 +188,14 @@ class SimRig:
         # a stepped clock waits for the line to reach the reader before time moves on
         self._expect_io = getattr(clock, "expect_io", None)
         self._update_pose()  # the true pose before the first frame
+        start = limits.beyond(self.limits, self.pose, self._readings[0])
+        if start is not None:
+            log.warning("the true rig starts past an end stop: %s", start[1])
         self._start = clock.now()
         self._wall = wall_map(clock)
         self._stamp = self._wall.wall_of(self._start)
         self.frames_sent = 0
         self.commands_received = 0
-        self.counts: collections.Counter[tuple[str, str]] = collections.Counter()
         # lines on the present pty: (bytes written up to the end of the line, what it was)
         self.meter_lines: list[tuple[int, str]] = []
         self.skipped = 0.0
@@ -201,8 +221,23 @@ class SimRig:
             st = dataclasses.replace(st, fault=False)
         st = dataclasses.replace(st, enabled=bool(sig["ENABLE"]))
         self._cmd_seq[axis] = int(sig["SEQ"])
-        if abs(float(sig["TARGET"]) - st.target) > 1e-7:  # more than the command's resolution
-            st = servo.retarget(st, float(sig["TARGET"]), self.cfg.servo, self.rng)
+        target = float(sig["TARGET"])
+        if not limits.in_stroke(self.truth.stroke[axis], target):
+            self.counts[("stroke", f"servo{axis}")] += 1
+            if not self._latched[axis]:
+                lo, hi = self.truth.stroke[axis]
+                log.error(
+                    "servo axis %d refused target %.6f m outside its stroke [%g, %g] m: "
+                    "servo fault",
+                    axis + 1,
+                    target,
+                    lo,
+                    hi,
+                )
+            self._latched[axis] = True
+            st = dataclasses.replace(st, fault=True)
+        elif abs(target - st.target) > 1e-7:  # more than the command's resolution
+            st = servo.retarget(st, target, self.cfg.servo, self.rng)
         self.axes[axis] = st
 
     def on_transport_down(self, detail: str, t_clock: float, t_host: float) -> None:
@@ -213,14 +248,43 @@ class SimRig:
         return np.array([a.position for a in self.axes])
 
     def _update_pose(self) -> None:
+        """The true pose at the sliders, unless that is past a limit (an overtravel)."""
+        lam = self.sliders()
         moving = any(a.ref_vel != 0.0 or a.ref != a.target for a in self.axes)
-        if not self._tracker.update(self.sliders(), moving):
-            log.error(
-                "true robot cannot assemble at sliders %s: holding the last pose", self.sliders()
-            )
+        if moving and limits.beyond(self._near, self.pose, self._readings[0]) is not None:
+            moving = False  # near an end stop: follow the sliders exactly, to stop on it
+        if not self._tracker.update(lam, moving):
+            self._overtravel(limits.ASSEMBLY, "the true robot cannot assemble at these sliders")
             return
+        if not np.array_equal(lam, self._ok_sliders):  # the rig moved: is it past a stop?
+            hit = limits.beyond(self.limits, self._tracker.pose, self._tracker.readings[0])
+            if hit is not None:
+                self._overtravel(*hit)
+                return
         self.pose = self._tracker.pose
         self._readings = self._tracker.readings
+        self._ok_sliders = lam
+
+    def _overtravel(self, name: str, what: str) -> None:
+        """Every axis trips and stands where the last pose inside the limits was."""
+        for i, st in enumerate(self.axes):
+            self._latched[i] = True
+            self.axes[i] = servo.hold(st, float(self._ok_sliders[i]))
+        if self._tracker.update(self.sliders(), False):
+            self.pose = self._tracker.pose
+            self._readings = self._tracker.readings
+        self._ok_sliders = self.sliders()
+        pose = self.pose.copy()
+        self.overtravels.append((self.t, name, pose))
+        self.counts[("overtravel", name)] += 1
+        log.error(
+            "overtravel at rig time %.3f s: %s; every servo axis stopped with a fault, true pose "
+            "x y z = %.2f %.2f %.2f mm, psi theta phi = %.3f %.3f %.3f deg",
+            self.t,
+            what,
+            *(pose[:3] * 1e3),
+            *np.degrees(pose[3:]),
+        )
 
     # -- frames --------------------------------------------------------------------------------
     def _next_seq(self, key: str) -> int:
@@ -457,6 +521,15 @@ class SimRig:
         """The rig's time that corresponds to the clock's now (the rig's own `t` may lag it by
         the ticks it has not caught up with yet)."""
         return self.clock.now() - self._start
+
+    def advance(self, seconds: float) -> list[can.Message]:
+        """Simulate `seconds` of rig time at once, apart from `run` and the clock (for tests and
+        tools that command the rig through `on_frame`): the frames produced, in order."""
+        dt = 1.0 / self.cfg.rates.tick_hz
+        out: list[can.Message] = []
+        for _ in range(round(seconds / dt)):
+            self._tick(dt, out)
+        return out
 
     def keep_truth(self, ticks: int) -> None:
         """From now on keep, for the last `ticks` ticks, what the sensors were measuring at each:

@@ -220,11 +220,12 @@ async def test_counters_unwrap_across_their_wraps(tmp_path, bus) -> None:
         sliders, rotary = bench.drivers["sliders"], bench.drivers["rotary"]
         # raw counters sit just past the wrap, the converted values are where the sliders are
         assert all(sliders.latest(ch).raw < 1000 for ch in sliders.channels)
-        # move the sliders down through the wrap; compare once the rig stands still again
+        # move the sliders down through the wrap (5 mm, 1250 counts: all six together move the
+        # platform by less than the LVDT's range); compare once the rig stands still again
         start = np.array([sliders.latest(ch).value for ch in sliders.channels])
-        bench.drivers["servo"].command(list(start - 0.02))
-        await settled(bench, start - 0.02)
-        assert all(sliders.latest(ch).raw > 2**32 - 10_000 for ch in sliders.channels)
+        bench.drivers["servo"].command(list(start - 0.005))
+        await settled(bench, start - 0.005)
+        assert all(sliders.latest(ch).raw > 2**32 - 1_000 for ch in sliders.channels)
         # each reading against the truth at the tick it was taken
         for i, ch in enumerate(sliders.channels):
             r = sliders.latest(ch)

@@ -469,6 +469,7 @@ RIG_MUTATIONS: list[tuple[str, dict[str, Any], tuple[str, ...], str | None]] = [
     ("tick_hz=0", {"sim__rates__tick_hz": 0}, ("tick_hz",), None),
     ("encoder_hz=3", {"sim__rates__encoder_hz": 3.0}, ("encoder_hz",), None),
     ("lvdt_noise=-1", {"sim__noise__lvdt_noise": -1.0}, ("lvdt_noise",), None),
+    ("u_joint_limit_deg=0", {"sim__u_joint_limit_deg": 0.0}, ("u_joint_limit_deg",), None),
     (
         "fault-negative-duration",
         {"sim__faults": [{"kind": "drop", "target": "encoder", "duration": -1.0}]},

@@ -1,14 +1,25 @@
-"""The mechanics of the simulated rig: servo in-position.
+"""The mechanics of the simulated rig: servo in-position, slider strokes, the measurement device's
+end stops.
 
-Servo dynamics are tested through the pure functions (`servo.retarget`, `servo.step`).
+Servo dynamics are tested through the pure functions (`servo.retarget`, `servo.step`); the rig
+through `SimRig.on_frame` and `SimRig.advance` (commands in, frames out, no bus).
 """
 
 from __future__ import annotations
 
+import logging
+import math
+
+import can
 import numpy as np
 import pytest
 
-from sim_devices import servo
+from calib import hexaslide, inverse_kinematics
+from calib.workspace import link_tilts
+from drivers.clock import ScaledClock
+from drivers.dbc import load_database
+from sim_devices import ErrorModel, limits, servo, true_geometry
+from sim_devices.rig import Rates, SimConfig, SimRig
 
 # -- servo in position (pure functions) ---------------------------------------------------------
 
@@ -110,3 +121,153 @@ def test_a_long_tick_is_stepped_stably() -> None:
         st = servo.step(st, 0.1, p)
         assert abs(st.err) < 1e-3
     assert st.in_position(p) and abs(st.position - 0.15) <= p.max_error
+
+
+# -- the rig: strokes and end stops --------------------------------------------------------------
+
+DB = load_database()
+CMD = [DB.get_message_by_name(f"SERVO_CMD{i}") for i in range(1, 7)]
+STATUS = {DB.get_message_by_name(f"SERVO_STATUS{i}").frame_id: i - 1 for i in range(1, 7)}
+STATUS_SPEC = DB.get_message_by_name("SERVO_STATUS1")
+
+
+def _rig(config: SimConfig | None = None) -> SimRig:
+    nominal = hexaslide()
+    truth = true_geometry(nominal, ErrorModel(), np.random.default_rng(1))
+    return SimRig(nominal, truth, config or SimConfig(), ScaledClock(1.0))
+
+
+def _command(rig: SimRig, targets, *, clear: bool = False, seq: int = 1) -> None:
+    for spec, x in zip(CMD, targets, strict=True):
+        data = spec.encode({"TARGET": float(x), "ENABLE": 1, "CLEAR_FAULT": int(clear), "SEQ": seq})
+        rig.on_frame(can.Message(arbitration_id=spec.frame_id, data=data), 0.0, 0.0)
+
+
+def _status(frames: list[can.Message]) -> list[dict]:
+    """The last SERVO_STATUS of each axis among `frames`."""
+    last: dict[int, dict] = {}
+    for m in frames:
+        if m.arbitration_id in STATUS:
+            last[STATUS[m.arbitration_id]] = STATUS_SPEC.decode(m.data)
+    return [last[i] for i in range(6)]
+
+
+def _sane(rig: SimRig, tol: float = 1e-7) -> None:
+    """The true pose is the true robot's at the sliders (its inverse kinematics gives them back
+    to `tol`), inside every end stop."""
+    lam = inverse_kinematics(rig.truth, rig.pose[None])[0]
+    assert np.max(np.abs(lam - rig.sliders())) < tol, (lam, rig.sliders())
+    assert abs(rig._readings[0]) <= rig.truth.lvdt_range
+    upper, lower = link_tilts(rig.pose[None])
+    assert max(upper[0], lower[0]) <= rig.limits.u_joint_tilt
+
+
+def _home(rig: SimRig) -> np.ndarray:
+    return np.array([a.target for a in rig.axes])
+
+
+def test_a_target_outside_the_stroke_is_refused_with_a_latched_servo_fault() -> None:
+    """Axis 1 commanded 10 mm past its stroke's end: it does not move, its status says FAULT and
+    not in position, the others carry on; a CLEAR_FAULT with a target inside clears it. A target
+    on the stroke's end (up to the command's resolution) is accepted."""
+    rig = _rig()
+    rig.advance(0.1)
+    home, before = _home(rig), rig.sliders()
+    lo, hi = rig.truth.stroke[0]
+    bad = home.copy()
+    bad[0] = hi + 0.01
+    _command(rig, bad)
+    status = _status(rig.advance(1.0))
+    assert rig.sliders()[0] == before[0]
+    assert [s["FAULT"] for s in status] == [1, 0, 0, 0, 0, 0]
+    assert status[0]["IN_POSITION"] == 0 and all(s["IN_POSITION"] for s in status[1:])
+    assert rig.counts[("stroke", "servo0")] == 1 and not rig.overtravels
+    _sane(rig)
+    _command(rig, home, clear=True, seq=2)
+    status = _status(rig.advance(0.5))
+    assert [s["FAULT"] for s in status] == [0] * 6 and all(s["IN_POSITION"] for s in status)
+    assert limits.in_stroke(rig.truth.stroke[0], hi + 0.5e-7)
+    assert limits.in_stroke(rig.truth.stroke[0], lo)
+    assert not limits.in_stroke(rig.truth.stroke[0], lo - 1e-6)
+    assert limits.in_stroke(np.array([np.nan, np.nan]), 5.0)  # no stroke given: no limit
+
+
+def test_driving_the_lvdt_past_its_end_stop_is_one_overtravel(caplog) -> None:
+    """The platform commanded 16 mm up, past the LVDT's +12.7 mm: one overtravel ('lvdt'), one
+    error logged, every axis faulted in its status frames and held, the true pose stopped within
+    0.3 mm of the end stop (sane: the true robot's at the sliders); then a CLEAR_FAULT home
+    moves back without another one."""
+    rig = _rig()
+    rig.advance(0.1)
+    home = _home(rig)
+    up = inverse_kinematics(rig.nominal, np.array([[0, 0, rig.nominal.L0 + 0.016, 0, 0, 0]]))[0]
+    with caplog.at_level(logging.ERROR, logger="sim_devices.rig"):
+        _command(rig, up)
+        status = _status(rig.advance(1.5))
+        held = rig.pose.copy()
+        rig.advance(1.0)
+    (ot,) = rig.overtravels
+    assert ot[1] == "lvdt" and np.array_equal(ot[2], held) and 0 < ot[0] < 1.6
+    assert rig.counts[("overtravel", "lvdt")] == 1
+    (rec,) = [r for r in caplog.records if "overtravel" in r.getMessage()]
+    assert "LVDT" in rec.getMessage() and "true pose" in rec.getMessage()
+    assert all(s["FAULT"] == 1 and s["IN_POSITION"] == 0 for s in status)
+    assert np.array_equal(rig.pose, held)  # held still after the stop
+    assert rig.truth.lvdt_range - 0.3e-3 < rig._readings[0] <= rig.truth.lvdt_range
+    _sane(rig)
+    _command(rig, home, clear=True, seq=2)
+    status = _status(rig.advance(2.0))
+    assert [s["FAULT"] for s in status] == [0] * 6 and all(s["IN_POSITION"] for s in status)
+    assert len(rig.overtravels) == 1
+    _sane(rig)
+
+
+@pytest.mark.parametrize(
+    ("tilt", "platform", "limit"),
+    [(11.0, 11.0, "upper_u_joint"), (0.0, 10.0, "lower_u_joint")],
+)
+def test_tilting_a_u_joint_past_its_limit_is_an_overtravel(tilt, platform, limit) -> None:
+    """With sim.u_joint_limit_deg = 8, the true robot commanded to a pose on the LVDT's
+    mid-range sphere with the link tilted 11 deg towards x and the platform with it (the upper
+    U joint), or the link vertical and the platform turned 10 deg about Y (the lower one, the
+    link against z'): the move stops on the named joint's limit, every axis faulted, its tilt
+    within the limit and at most 0.3 deg short of it."""
+    rig = _rig(SimConfig(u_joint_limit_deg=8.0))
+    r, t = rig.truth.L0, math.radians(tilt)
+    pose = [r * math.sin(t), 0.0, r * math.cos(t), 0.0, math.radians(platform), 0.0]
+    target = inverse_kinematics(rig.truth, np.array([pose]))[0]
+    _command(rig, target)
+    status = _status(rig.advance(2.0))
+    assert [o[1] for o in rig.overtravels] == [limit]
+    assert all(s["FAULT"] for s in status)
+    tilt = link_tilts(rig.pose[None])[0 if limit == "upper_u_joint" else 1][0]
+    assert math.radians(7.7) < tilt <= math.radians(8.0)
+    _sane(rig)
+
+
+def test_random_slider_targets_never_make_the_true_pose_nonsense() -> None:
+    """15 random targets anywhere in the strokes (most far outside the device's reach), each
+    with a CLEAR_FAULT: at every pose update the true pose is inside every end stop and the
+    true robot's at the sliders to 1 mm (while it moves far from the stops it is first order
+    from the last exact solution); once the axes stand still (held by an overtravel or in
+    position), exactly; at most one overtravel a target, each counted."""
+    quick = Rates(250.0, 250.0, 250.0, 250.0, 250.0, 50.0, 50.0)  # the same physics, 4x cheaper
+    rig = _rig(SimConfig(rates=quick))
+    rng = np.random.default_rng(8)
+    stroke = rig.truth.stroke
+    pose_period = rig._div["pose"] / rig.cfg.rates.tick_hz
+    for n in range(15):
+        before = len(rig.overtravels)
+        _command(rig, rng.uniform(stroke[:, 0], stroke[:, 1]), clear=True, seq=n % 250 + 1)
+        for _ in range(2000):
+            rig.advance(pose_period)
+            _sane(rig, 1e-3)
+            if all(a.fault or a.in_position(rig.cfg.servo) for a in rig.axes):
+                break
+        rig.advance(pose_period)
+        _sane(rig)
+        assert len(rig.overtravels) - before <= 1
+    assert len(rig.overtravels) >= 10
+    assert sum(v for (what, _), v in rig.counts.items() if what == "overtravel") == len(
+        rig.overtravels
+    )
