@@ -22,7 +22,7 @@ import logging
 import math
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -31,11 +31,14 @@ import numpy as np
 
 from calib import InputError, inverse_kinematics
 from daq import __version__
+from daq.boundary import CommandFaultError
 from daq.campaign import Campaign
 from daq.fault_policy import FaultPolicy, Rule
 from daq.hdf5_guard import call_with_deadline
+from daq.observers import RunObserver
 from daq.recorder import Column, Layout, Recorder, can_columns, event_columns, serial_columns
 from daq.recovery import approach
+from daq.run_control import RunControl
 from daq.runtime import (
     POSTURE_COLUMNS,
     CampaignRuntime,
@@ -70,8 +73,9 @@ TRAJECTORY_COLUMNS = [
 ]
 
 
-def moves_of(plan: Plan) -> list[Move]:
-    """The runtime's moves: move k ends at posture k; a last move returns home if planned."""
+def moves_of(plan: Plan, offset: int = 0) -> list[Move]:
+    """The runtime's moves: move k ends at posture k; a last move returns home if planned.
+    `offset`: the plan's first posture's index in the campaign (an adaptive second stage)."""
     mv = plan.moves
     starts = inverse_kinematics(plan.model, mv.start)
     out = []
@@ -79,17 +83,18 @@ def moves_of(plan: Plan) -> list[Move]:
         a, b = int(mv.setpoint_offsets[k]), int(mv.setpoint_offsets[k + 1])
         pose = plan.poses[k] if k < len(plan) else mv.end[k]
         t, q = mv.setpoint_time[a:b], mv.setpoint_sliders[a:b]
-        out.append(Move(k, np.asarray(pose), t, q, starts[k]))
+        out.append(Move(offset + k, np.asarray(pose), t, q, starts[k]))
     return out
 
 
-def plan_rows(plan: Plan) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
-    """The plan as rows of `/plan/postures` and `/plan/setpoints`."""
+def plan_rows(plan: Plan, offset: int = 0) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """The plan as rows of `/plan/postures` and `/plan/setpoints` (moves counted from `offset`,
+    the index of the plan's first posture in the campaign)."""
     postures = [
         {"stage": plan.stage, "source": int(s), "pose": p, "sliders": q}
         for p, q, s in zip(plan.poses, plan.sliders, plan.source, strict=True)
     ]
-    move = plan.moves.move_of_setpoint()
+    move = plan.moves.move_of_setpoint() + offset
     setpoints = [
         {"move": int(m), "t": float(t), "sliders": q}
         for m, t, q in zip(move, plan.moves.setpoint_time, plan.moves.setpoint_sliders, strict=True)
@@ -181,12 +186,19 @@ async def execute(
     out: Path,
     *,
     resume: bool = False,
+    rest: Plan | None = None,
     on_progress: Callable[[Progress], None] | None = None,
+    observers: Sequence[RunObserver] = (),
+    control: RunControl | None = None,
 ) -> Outcome:
-    """Measure the plan's postures not yet in `out` (all of them for a new run)."""
+    """Measure the plan's postures not yet in `out` (all of them for a new run). For an adaptive
+    campaign `plan` is its first stage; `rest` its second when a resumed run has it already (else
+    it is planned after the first stage, on the intermediate identification, and recorded)."""
     from daq.rig_runtime import connect
     from daq.simulated import truth_text
 
+    total = campaign.spec.postures.count if plan.stage == "first" else len(plan)
+    prior = _first_stage_rows(out, len(plan)) if resume and plan.stage == "first" else []
     conn = await connect(campaign.rig)
     locks: list[int] = []
     rec: Recorder | None = None
@@ -202,12 +214,8 @@ async def execute(
             rec = Recorder.reopen(out, lay)
         else:
             rec = Recorder.create(out, lay)
-            posture_rows, setpoint_rows = plan_rows(plan)
-            for row in posture_rows:
-                rec.add("plan/postures", row)
-            for row in setpoint_rows:
-                rec.add("plan/setpoints", row)
-            rec.set_attr("planned", len(plan))
+            _record_plan(rec, plan)
+            rec.set_attr("planned", total)
         done = rec.n_postures
         runtime = CampaignRuntime(
             conn,
@@ -216,8 +224,11 @@ async def execute(
             runtime_options(campaign),
             on_progress=on_progress,
             approach=functools.partial(approach, plan),
+            observers=observers,
+            control=control,
         )
         runtime.progress.done = done
+        runtime.progress.total = total
         await runtime.start()
         sim_start = conn.sim.counts() if conn.sim is not None else None
         if resume:
@@ -225,13 +236,24 @@ async def execute(
         moves = moves_of(plan)
         if done < len(plan):
             # a resumed run's first move begins with an approach from wherever the axes stand
-            await runtime.run(moves[done : len(plan)])
-        for home in moves[len(plan) :]:
+            await runtime.run(moves[done : len(plan)], last=plan.stage != "first")
+        if plan.stage == "first":
+            if rest is None:
+                rest = await _plan_second_stage(campaign, plan, [*prior, *runtime.rows], runtime)
+                _record_plan(rec, rest, offset=len(plan))
+            runtime.approach = functools.partial(approach, rest)
+            moves = moves_of(rest, offset=len(plan))
+            first = max(done - len(plan), 0)
+            await runtime.run(moves[first : len(rest)])
+            moves = moves[len(rest) :]  # home, when the campaign returns there
+        else:
+            moves = moves[len(plan) :]
+        for home in moves:
             if not await runtime.travel(home):
                 log.warning("the axes did not report in position at home; every posture is kept")
         rec.set_attr("state", "complete")
         return Outcome(
-            out, len(plan), runtime.progress, conn.clock.now() - clock0, time.monotonic() - wall0
+            out, total, runtime.progress, conn.clock.now() - clock0, time.monotonic() - wall0
         )
     except BaseException:
         if rec is not None:
@@ -251,6 +273,64 @@ async def execute(
         for fd in locks:
             os.close(fd)
         await conn.close()
+
+
+def _record_plan(rec: Recorder, plan: Plan, offset: int = 0) -> None:
+    posture_rows, setpoint_rows = plan_rows(plan, offset)
+    for row in posture_rows:
+        rec.add("plan/postures", row)
+    for row in setpoint_rows:
+        rec.add("plan/setpoints", row)
+    rec.maybe_flush()
+
+
+def _first_stage_rows(out: Path, k: int) -> list[dict[str, Any]]:
+    """The first `k` posture rows a resumed adaptive run recorded (fewer if it has fewer)."""
+    from daq.runfile import read_run
+
+    run = read_run(out)
+    m = run.measurements
+    n = min(k, len(run.valid))
+    return [
+        {
+            "joints": m.joints[i],
+            "lvdt": m.lvdt[i],
+            "alpha": m.alpha[i],
+            "beta": m.beta[i],
+            "phi": m.phi[i],
+            "pose_cmd": m.pose_cmd[i] if m.pose_cmd is not None else np.zeros(6),
+            "valid": bool(run.valid[i]),
+        }
+        for i in range(n)
+    ]
+
+
+async def _plan_second_stage(
+    campaign: Campaign, first: Plan, rows: list[dict[str, Any]], runtime: CampaignRuntime
+) -> Plan:
+    """The intermediate identification and the second stage, in a named thread (the loop goes
+    on serving the rig meanwhile); a failure stops the run (exit 3, data kept)."""
+    from calib import IdentificationError
+    from daq.adapt import first_stage_measurements, second_stage
+    from drivers.connect import call_in_thread
+    from sequencer import PlanError
+
+    m, valid = first_stage_measurements(rows[: len(first)])
+    runtime.event("adapt", "runtime", f"identifying on {int(valid.sum())} first-stage postures")
+    try:
+        rest = await call_in_thread(
+            lambda: second_stage(campaign, first, m, valid),
+            name="adapt-identify",
+            timeout=600.0,
+            discard=lambda _: None,
+        )
+    except (IdentificationError, PlanError, TimeoutError) as exc:
+        runtime.event("fault", "runtime", f"adapt: {exc}")
+        raise CommandFaultError(
+            f"postures.adapt: the second stage could not be planned ({exc}); data kept"
+        ) from None
+    runtime.event("adapt", "runtime", f"second stage: {len(rest)} postures on the updated model")
+    return rest
 
 
 def lock_run_file(path: Path) -> int:

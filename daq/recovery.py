@@ -74,6 +74,7 @@ def approach(plan: Plan, move: Move, sliders_now: np.ndarray) -> Move:
             times.append(mv.setpoint_time[a:b] + t0)
             sliders.append(mv.setpoint_sliders[a:b])
             t0 += float(mv.duration[k])
-        return Move(move.index, target, np.concatenate(times), np.vstack(sliders), sliders_now)
+        t, q = np.concatenate(times), np.vstack(sliders)
+        return Move(move.index, target, t, q, np.asarray(sliders_now), "approach")
     assert last is not None
     raise last

@@ -40,7 +40,9 @@ import numpy as np
 from daq.acquire import ChannelStats, ChannelWindow, all_stable, reading_time, window_stats
 from daq.boundary import CommandFaultError
 from daq.fault_policy import FaultPolicy
+from daq.observers import Observers, RunObserver
 from daq.recorder import Column, Recorder
+from daq.run_control import RunControl
 from drivers.events import HealthEvent, Reading, Recovered
 from drivers.tap import RawRecord
 
@@ -94,6 +96,9 @@ def roles_from_drivers(drivers: Mapping[str, Any], kinds: Mapping[str, str]) -> 
     )
 
 
+READINGS_TIMEOUT_S = 2.0  # clock s to wait for the encoders to say where the axes stand
+
+
 @dataclasses.dataclass(frozen=True)
 class Move:
     """One planned move: the posture it ends at and its setpoints in time."""
@@ -103,6 +108,7 @@ class Move:
     times: np.ndarray  # (M,) clock s from the move's start
     sliders: np.ndarray  # (M, 6) m
     start_sliders: np.ndarray | None = None  # (6,) m: where the move starts (not a setpoint)
+    kind: str = "setpoint"  # what its commands are recorded as (/trajectory kind)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -162,7 +168,7 @@ class Progress:
     valid: int = 0
     retried: int = 0
     faults: collections.Counter[str] = dataclasses.field(default_factory=collections.Counter)
-    started_clock: float = 0.0
+    started_clock: float = math.nan  # clock time the first posture began (this session)
 
 
 class CampaignRuntime:
@@ -177,11 +183,15 @@ class CampaignRuntime:
         *,
         on_progress: Callable[[Progress], None] | None = None,
         approach: Callable[[Move, np.ndarray], Move] | None = None,
+        observers: Sequence[RunObserver] = (),
+        control: RunControl | None = None,
     ) -> None:
         """approach(move, sliders_now): a checked move to where `move` ends, for axes that do not
         stand at its start (`daq.recovery.approach` on the campaign's plan)."""
         self.conn, self.roles, self.rec, self.opt = conn, roles, recorder, options
         self.approach = approach
+        self.observers = Observers(list(observers))
+        self.control = control or RunControl()
         self.clock = conn.clock
         self.servo = conn.drivers[roles.servo]
         self.on_progress = on_progress
@@ -193,6 +203,7 @@ class CampaignRuntime:
         self._raw: collections.deque[RawRecord] = collections.deque()
         self._tasks: list[asyncio.Task[None]] = []
         self._posture = -1
+        self.rows: list[dict[str, Any]] = []  # the posture rows recorded by this runtime
 
     # -- plumbing -------------------------------------------------------------------------------
     async def start(self) -> None:
@@ -225,31 +236,29 @@ class CampaignRuntime:
         while True:
             ev = await q.get()
             self.events.append(ev)
-            self.rec.add(
-                "events",
-                {
-                    "t_clock": ev.t_clock,
-                    "t_host": ev.t_host,
-                    "kind": ev.kind,
-                    "source": f"{ev.driver}.{ev.channel}",
-                    "posture": self._posture,
-                    "detail": _detail(ev),
-                },
-            )
+            row = {
+                "t_clock": ev.t_clock,
+                "t_host": ev.t_host,
+                "kind": ev.kind,
+                "source": f"{ev.driver}.{ev.channel}",
+                "posture": self._posture,
+                "detail": _detail(ev),
+            }
+            self.rec.add("events", row)
+            self.observers.event(row)
 
     def event(self, kind: str, source: str, detail: str) -> None:
         """Record a runtime event (start, stop, fault, retry, pause, resume, guard stop...)."""
-        self.rec.add(
-            "events",
-            {
-                "t_clock": self.clock.now(),
-                "t_host": time.time(),
-                "kind": kind,
-                "source": source,
-                "posture": self._posture,
-                "detail": detail,
-            },
-        )
+        row = {
+            "t_clock": self.clock.now(),
+            "t_host": time.time(),
+            "kind": kind,
+            "source": source,
+            "posture": self._posture,
+            "detail": detail,
+        }
+        self.rec.add("events", row)
+        self.observers.event(row)
 
     def _drain_once(self) -> None:
         while self._raw:
@@ -309,7 +318,7 @@ class CampaignRuntime:
             },
         )
 
-    async def _move(self, move: Move, kind: str = "setpoint", *, guard: bool = True) -> str | None:
+    async def _move(self, move: Move, kind: str | None = None, *, guard: bool = True) -> str | None:
         """Stream the setpoints; returns "GuardStop" if the guard stopped the motion (the axes
         are then held where they are). `guard=False`: unwatched (a retreat goes back along the
         path the axes just came, away from what stopped them)."""
@@ -325,7 +334,7 @@ class CampaignRuntime:
                     self._send(held, move.index, "hold")
                 self.event("GuardStop", "runtime", reason)
                 return "GuardStop"
-            self._send(q, move.index, kind)
+            self._send(q, move.index, kind or move.kind)
         return None
 
     def _sliders_now(self) -> np.ndarray | None:
@@ -334,15 +343,22 @@ class CampaignRuntime:
             return None
         return np.array(values, dtype=float)
 
-    def _from_here(self, move: Move) -> Move:
+    async def _from_here(self, move: Move) -> Move:
         """`move`, or when the axes do not stand at its start (within ON_PATH), a checked move
         from where they stand to where it ends (`approach`, given by the campaign); a move
-        without a start, or a runtime without `approach`, is taken as it is."""
+        without a start, or a runtime without `approach`, is taken as it is. Where the axes stand
+        is waited for (the encoders' first readings, at most READINGS_TIMEOUT_S)."""
         from daq.recovery import ON_PATH
 
-        here = self._sliders_now()
-        if self.approach is None or move.start_sliders is None or here is None:
+        if self.approach is None or move.start_sliders is None:
             return move
+        if not await self._until(lambda: self._sliders_now() is not None, READINGS_TIMEOUT_S):
+            raise CommandFaultError(
+                f"move {move.index + 1}: no slider readings to tell where the axes stand; "
+                "stopped (data kept)"
+            )
+        here = self._sliders_now()
+        assert here is not None
         off = float(np.max(np.abs(here - move.start_sliders)))
         if off <= ON_PATH:
             return move
@@ -466,7 +482,7 @@ class CampaignRuntime:
             stopped = None
             if attempt == 0 or retreated:
                 retreated = False
-                move = self._from_here(move)
+                move = await self._from_here(move)
                 stopped = await self._move(move)
             elif not self._at(move):
                 # a retry after the move ended: the axes are near its end, command it again
@@ -570,10 +586,12 @@ class CampaignRuntime:
             row[f"count_{m}"] = get(m).count
         self._drain_once()
         self.rec.add_posture(row)
+        self.rows.append(row)
         self.progress.done += 1
         self.progress.valid += int(valid)
         if self.on_progress:
             self.on_progress(self.progress)
+        self.observers.posture(row, self.progress)
 
     async def travel(self, move: Move, *, attempts: int = 3) -> bool:
         """A move without a measurement (home at the end, to the next posture on resume).
@@ -583,7 +601,7 @@ class CampaignRuntime:
         event says so and the caller decides). A guard stop is a fault (CommandFaultError).
         """
         self._posture = move.index
-        move = self._from_here(move)
+        move = await self._from_here(move)
         stopped = await self._move(move)
         if stopped:
             raise CommandFaultError(f"move {move.index + 1}: the guard stopped it ({stopped})")
@@ -595,13 +613,32 @@ class CampaignRuntime:
             self._send(move.sliders[-1], move.index, "again", clear_fault=faulted)
         return False
 
-    async def run(self, moves: Sequence[Move]) -> Progress:
-        """Measure every move in order; returns the final progress."""
-        self.progress.total = self.progress.done + len(moves)
-        self.progress.started_clock = self.clock.now()
+    async def _boundary(self) -> None:
+        """A posture boundary: honour a remote pause or abort (`RunControl`)."""
+        c = self.control
+        if c.paused:
+            self.event("pause", "remote", "paused by a remote command")
+            await c.boundary()
+            if c.abort_reason is None:
+                self.event("resume", "remote", "resumed by a remote command")
+        if c.abort_reason is not None:
+            self.event("abort", "remote", c.abort_reason)
+            raise CommandFaultError(
+                f"stopped by a remote command ({c.abort_reason}); data kept: resume with "
+                "daq run --resume"
+            )
+
+    async def run(self, moves: Sequence[Move], *, last: bool = True) -> Progress:
+        """Measure every move in order; returns the progress. `last`: these are the campaign's
+        last postures (a "stop" event says it completed)."""
+        self.progress.total = max(self.progress.total, self.progress.done + len(moves))
+        if math.isnan(self.progress.started_clock):
+            self.progress.started_clock = self.clock.now()
         for move in moves:
+            await self._boundary()
             await self.posture(move)
-        self.event("stop", "runtime", "completed")
+        if last:
+            self.event("stop", "runtime", "completed")
         return self.progress
 
 

@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import h5py
 import numpy as np
@@ -75,14 +76,14 @@ def wait_for_postures(path: Path, proc: subprocess.Popen[str], n: int, limit: fl
     raise AssertionError(f"the run did not reach {n} postures (exit {proc.poll()})")
 
 
-def check_complete(run: Path) -> None:
-    """N postures in plan order, no duplicate, >= 95 % valid, executed setpoints as planned."""
+def check_complete(run: Path, n: int = N, plan: Any = None) -> None:
+    """n postures in plan order, no duplicate, >= 95 % valid, executed setpoints as planned."""
     data = read_run(run)
-    assert len(data.measurements) == N
+    assert len(data.measurements) == n
     assert np.mean(data.valid) >= 0.95
     with h5py.File(run, "r") as f:
         order = f["postures/plan_index"][()]
-        assert order.tolist() == list(range(N))
+        assert order.tolist() == list(range(n))
         planned = {
             int(m): q
             for m, q in zip(
@@ -92,14 +93,42 @@ def check_complete(run: Path) -> None:
         sent_moves = f["trajectory/move"][()]
         sent = f["trajectory/sliders"][()]
         assert f.attrs["state"] == "complete"
-    # every setpoint sent is a planned setpoint of its move (or, after a resume, the move's end)
+    # every planned setpoint sent is one of its move's; an approach (a resumed run's way from
+    # where the axes stood) is inside the subspace by the nominal model, as the plan's are
     by_move: dict[int, list[np.ndarray]] = {}
     with h5py.File(run, "r") as f:
         for m, q in zip(f["plan/setpoints/move"][()], f["plan/setpoints/sliders"][()], strict=True):
             by_move.setdefault(int(m), []).append(q)
-    for m, q in zip(sent_moves, sent, strict=True):
-        assert any(np.array_equal(q, p) for p in by_move[int(m)]), f"move {m}: {q} not planned"
+        kinds = np.array([k.decode() for k in f["trajectory/kind"][()]])
+    assert set(kinds) <= {"setpoint", "approach", "again"}
+    for m, q, kind in zip(sent_moves, sent, kinds, strict=True):
+        if kind != "approach":
+            assert any(np.array_equal(q, p) for p in by_move[int(m)]), f"move {m}: {q} not planned"
     assert planned
+    inside_subspace(run, sent[kinds == "approach"], plan)
+
+
+def inside_subspace(run: Path, sliders: np.ndarray, plan: Any = None) -> None:
+    """Recomputed with calib (forward kinematics of the plan's model) and the plan's limits (by
+    default the plan of the campaign the run recorded): every one of these commanded slider
+    positions is inside the subspace and the strokes."""
+    from calib import forward_kinematics
+    from daq.campaign import loads_campaign
+    from sequencer.plan import make_plan
+    from sequencer.subspace import evaluate
+
+    if len(sliders) == 0:
+        return
+    with h5py.File(run, "r") as f:
+        text = f["campaign"][()].decode()
+        source = f.attrs["campaign_path"]
+    if plan is None:
+        campaign = loads_campaign(text, source)
+        plan = make_plan(campaign.plan_spec(), campaign.nominal)
+    guess = np.broadcast_to(plan.start, (len(sliders), 6))
+    fk = forward_kinematics(plan.model, sliders, guess)
+    assert fk.all_converged
+    assert evaluate(plan.model, plan.limits, fk.poses, sliders).ok.all()
 
 
 def test_sigkill_then_resume_completes_the_plan(tmp_path: Path) -> None:

@@ -37,7 +37,6 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
 
 
 def _plan(campaign: Any) -> Any:
-    from calib import InputError
     from sequencer import PlanError
     from sequencer.plan import make_plan
 
@@ -45,17 +44,10 @@ def _plan(campaign: Any) -> Any:
         plan = make_plan(campaign.plan_spec(), campaign.nominal)
     except PlanError as exc:
         raise campaign.plan_error(exc) from None
-    if plan.stage != "all":
-        raise InputError(
-            str(campaign.path),
-            "postures.adapt",
-            "adaptive campaigns are planned by daq check but not yet run by daq run; "
-            "set postures.adapt.enabled = false",
-        )
     return plan
 
 
-def _resumed(path: Path) -> tuple[Any, Any]:
+def _resumed(path: Path) -> tuple[Any, Any, Any]:
     """The campaign and plan of a run file to resume; refuses what cannot be resumed."""
     import numpy as np
 
@@ -63,6 +55,7 @@ def _resumed(path: Path) -> tuple[Any, Any]:
     from daq.campaign import loads_campaign
     from daq.campaign_run import plan_rows, recorded_plan, recorded_text
     from daq.runfile import read_run
+    from sequencer import PlanError
 
     run = read_run(path)
     if run.attrs.get("source") != "daq run":
@@ -78,24 +71,49 @@ def _resumed(path: Path) -> tuple[Any, Any]:
         raise InputError(str(path), where, exc.message) from None
     plan = _plan(campaign)
     poses, moves, sliders = recorded_plan(path)
+    k = len(plan)
     rows, setpoints = plan_rows(plan)
+    first = moves < k if plan.stage == "first" else np.ones(len(moves), dtype=bool)
     same = (
-        poses.shape == (len(rows), 6)
-        and np.array_equal(poses, np.array([r["pose"] for r in rows]))
-        and np.array_equal(moves, np.array([s["move"] for s in setpoints]))
-        and np.array_equal(sliders, np.array([s["sliders"] for s in setpoints]))
+        poses.shape[0] >= k
+        and np.array_equal(poses[:k], np.array([r["pose"] for r in rows]))
+        and np.array_equal(moves[first], np.array([s["move"] for s in setpoints]))
+        and np.array_equal(sliders[first], np.array([s["sliders"] for s in setpoints]))
+        and (plan.stage == "first" or poses.shape[0] == k)
     )
     if not same:
         raise InputError(
             str(path), "/plan", "the campaign it records no longer gives the same plan"
         )
-    if len(run.measurements) >= len(plan) and run.attrs.get("state") == "complete":
+    total = campaign.spec.postures.count if plan.stage == "first" else k
+    if len(run.measurements) >= total and run.attrs.get("state") == "complete":
         raise InputError(
-            str(path), "/postures", f"the run is finished ({len(plan)} of {len(plan)} postures)"
+            str(path), "/postures", f"the run is finished ({total} of {total} postures)"
         )
     # every posture in, but stopped before its end (the way home, the identification): a resume
     # finishes those
-    return campaign, plan
+    rest = None
+    if plan.stage == "first" and poses.shape[0] > k:
+        # the second stage was planned: plan it again from the same first-stage postures
+        from calib import IdentificationError
+        from daq.adapt import second_stage
+
+        try:
+            rest = second_stage(
+                campaign, plan, run.measurements.subset(np.arange(k)), run.valid[:k]
+            )
+        except (IdentificationError, PlanError) as exc:
+            raise InputError(str(path), "/plan", f"the second stage: {exc}") from None
+        rows2, setpoints2 = plan_rows(rest, offset=k)
+        if not (
+            np.array_equal(poses[k:], np.array([r["pose"] for r in rows2]))
+            and np.array_equal(moves[~first], np.array([s["move"] for s in setpoints2]))
+            and np.array_equal(sliders[~first], np.array([s["sliders"] for s in setpoints2]))
+        ):
+            raise InputError(
+                str(path), "/plan", "the recorded second stage is not planned again the same"
+            )
+    return campaign, plan, rest
 
 
 def run(args: argparse.Namespace) -> int:
@@ -115,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
                 "continues a run as recorded: give no campaign, --set or --out",
             )
         out = Path(args.resume)
-        campaign, plan = _resumed(out)
+        campaign, plan, rest = _resumed(out)
     else:
         if not args.campaign:
             raise InputError("daq run", "", "give a campaign file, or --resume RUN.h5")
@@ -125,8 +143,10 @@ def run(args: argparse.Namespace) -> int:
         out = Path(args.out) if args.out else Path(campaign.spec.campaign.output)
         check_outputs([Output(out, "--out")], inputs=list(campaign.inputs), force=args.force)
         plan = _plan(campaign)
+        rest = None
 
-    display = _Display(len(plan), quiet=args.quiet)
+    total = campaign.spec.postures.count if plan.stage == "first" else len(plan)
+    display = _Display(total, quiet=args.quiet)
     stop_signal: list[int] = []
 
     async def main() -> Any:
@@ -140,7 +160,9 @@ def run(args: argparse.Namespace) -> int:
 
         lag = loop_lag.from_environment([*campaign.inputs, out])
         try:
-            return await execute(campaign, plan, out, resume=bool(args.resume), on_progress=display)
+            return await execute(
+                campaign, plan, out, resume=bool(args.resume), rest=rest, on_progress=display
+            )
         finally:
             if lag is not None:
                 lag.finish()
