@@ -43,7 +43,7 @@ from daq.fault_policy import FaultPolicy
 from daq.observers import Observers, RunObserver
 from daq.recorder import Column, Recorder
 from daq.run_control import RunControl
-from drivers.events import HealthEvent, Reading, Recovered
+from drivers.events import HealthEvent, Reading, Recovered, SequenceGap, Stale
 from drivers.tap import RawRecord
 
 log = logging.getLogger(__name__)
@@ -204,6 +204,7 @@ class CampaignRuntime:
         self._tasks: list[asyncio.Task[None]] = []
         self._posture = -1
         self.rows: list[dict[str, Any]] = []  # the posture rows recorded by this runtime
+        self._judged_until = math.inf  # clock time up to which health events were judged
 
     # -- plumbing -------------------------------------------------------------------------------
     async def start(self) -> None:
@@ -436,16 +437,30 @@ class CampaignRuntime:
         )
         return (None if ok else "SettleTimeout"), self.clock.now() - t0
 
+    def _span(self, ev: HealthEvent) -> tuple[float, float]:
+        """The clock times a health event concerns: up to the source time of the sample that
+        revealed it (else when it was detected), from the start of the silence for a Stale, from
+        the period before the first lost frame for a SequenceGap."""
+        end = ev.t_source if ev.t_source is not None else ev.t_clock
+        if isinstance(ev, Stale):
+            return min(ev.silent_since, end), end
+        if isinstance(ev, SequenceGap):
+            period = float(getattr(self.conn.drivers.get(ev.driver), "period", 0.0) or 0.0)
+            return end - (ev.missed + 1) * period, end
+        return end, end
+
     def _window_faults(self, t0: float, t1: float) -> list[str]:
-        """Kinds of the health events that concern [t0, t1]: by the source time of the sample
-        that revealed them where there is one (a Stale proven by a later frame, a gap seen at
-        the next frame), else by when they were detected."""
-        return [
-            ev.kind
-            for ev in self.events
-            if not isinstance(ev, Recovered)
-            and t0 <= (ev.t_source if ev.t_source is not None else ev.t_clock) <= t1
-        ]
+        """Kinds of the health events that concern any time in [t0, t1] (`_span`): a fault that
+        began in the window and was revealed after it (by the next frame, or the frame that
+        proves a silence) counts."""
+        out = []
+        for ev in self.events:
+            if isinstance(ev, Recovered):
+                continue
+            a, b = self._span(ev)
+            if a <= t1 and b >= t0:
+                out.append(ev.kind)
+        return out
 
     @staticmethod
     def _frozen(stats: Mapping[str, ChannelStats]) -> list[str]:
@@ -455,7 +470,7 @@ class CampaignRuntime:
         return [
             f"Frozen:{name}"
             for name in ("alpha", "beta")
-            if name in stats and stats[name].count >= 20 and stats[name].std == 0.0
+            if name in stats and stats[name].count >= 20 and stats[name].min == stats[name].max
         ]
 
     async def _acquire(self) -> tuple[dict[str, ChannelStats], float, float]:
@@ -498,11 +513,17 @@ class CampaignRuntime:
                 if why:
                     kinds.append(why)
                 stats, _, t1 = await self._acquire()
-                kinds += self._window_faults(t_start, t1)
-                kinds += [
-                    f"Invalid:{name}" for name, st in stats.items() if st.invalid or st.count == 0
-                ]
-                kinds += self._frozen(stats)
+                # windows are contiguous: what happened since the last judgment counts here
+                real = self._window_faults(min(self._judged_until, t_start), t1)
+                self._judged_until = t1
+                kinds += real
+                if not real:  # invalid or flat readings no driver event explains
+                    kinds += [
+                        f"Invalid:{name}"
+                        for name, st in stats.items()
+                        if st.invalid or st.count == 0
+                    ]
+                    kinds += self._frozen(stats)
             if not kinds:
                 self._record(move, stats, settle_s, attempt, "ok", valid=True)
                 return True
@@ -638,8 +659,25 @@ class CampaignRuntime:
             await self._boundary()
             await self.posture(move)
         if last:
+            self._judge_tail()
             self.event("stop", "runtime", "completed")
         return self.progress
+
+    def _judge_tail(self) -> None:
+        """After the last posture's judgment: a health event since then (its judge delay) whose
+        policy is `abort` (a servo fault) stops the run as it would have stopped the next
+        posture (exit 3; every posture is kept, and a resume finishes the run)."""
+        if not math.isfinite(self._judged_until):
+            return
+        kinds = self._window_faults(self._judged_until, self.clock.now())
+        if kinds and self.opt.policy.decide(kinds, 0) == "abort":
+            detail = ",".join(sorted(set(kinds)))
+            self.progress.faults.update(set(kinds))
+            self.event("fault", "runtime", f"{detail} after the last posture: abort")
+            raise CommandFaultError(
+                f"after the last posture: {detail}; the fault policy aborts the campaign "
+                "(data kept: resume with daq run --resume)"
+            )
 
 
 def _detail(ev: HealthEvent) -> str:

@@ -607,20 +607,13 @@ def test_every_frame_and_byte_the_simulator_sent_is_recorded(key: str, runs: Run
     assert int(length.sum()) == before + end["meter_bytes"] - line * unread
 
 
-# -- what the runtime lets through: known bugs, each a strict xfail -------------------------------
-
-STUCK_WHOLE_WINDOW = (
-    "a stuck inclinometer axis over the whole acquisition window is recorded as valid: the "
-    "runtime's flat-window check (CampaignRuntime._frozen) compares the window's standard "
-    "deviation with 0.0 exactly, but the deviation of 50 identical values is about 1e-17 "
-    "(the mean is rounded) for about half of all values"
-)
-REVEALED_AFTER_WINDOW = (
-    "a fault that begins inside the acquisition window but is revealed by a sample after its end "
-    "(a SequenceGap by the first frame after the lost ones, a Stale by the frame that proves the "
-    "silence 20 periods later) is dated by that sample (CampaignRuntime._window_faults keeps "
-    "events with t_source in [start, end of the window]), so the posture is recorded as valid"
-)
+# -- faults at the edges of a window (each once let through by the runtime) ----------------------
+# a stuck inclinometer axis over the whole window (the flat-window check compared the deviation
+# with 0.0, which rounding misses); a gap or a silence that begins in the window and is revealed
+# after it (judged by the span of time it concerns, not the instant of the revealing sample); a
+# servo fault during the judge delay after a window (windows are contiguous, and the last
+# posture's delay is judged at the end); a noise burst whose invalid readings were also counted
+# as a Stale, whose retry outranked the campaign's skip
 
 
 @pytest.mark.parametrize(
@@ -628,17 +621,14 @@ REVEALED_AFTER_WINDOW = (
     [
         pytest.param(
             Case("stuck-whole-window", "stuck", "adc", -0.002, 0.205, channel=0),
-            marks=pytest.mark.xfail(strict=True, reason=STUCK_WHOLE_WINDOW),
             id="stuck-whole-window",
         ),
         pytest.param(
             Case("gap-at-window-end", "drop", "encoder", 0.181, 0.03),
-            marks=pytest.mark.xfail(strict=True, reason=REVEALED_AFTER_WINDOW),
             id="gap-at-window-end",
         ),
         pytest.param(
             Case("silence-at-window-end", "disconnect", "rotary", 0.161, 0.1),
-            marks=pytest.mark.xfail(strict=True, reason=REVEALED_AFTER_WINDOW),
             id="silence-at-window-end",
         ),
     ],
@@ -655,14 +645,6 @@ def test_no_fault_in_an_acquisition_window_slips_into_a_valid_posture(
     assert_no_fault_in_valid_windows(run, done.faults)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="a servo fault during the 0.1 s after an acquisition window (while the runtime waits "
-    "to judge it) is judged by no posture: its DeviceFault is after the window and before the "
-    "next move's start, so device_fault = abort does not abort; after the last posture the run "
-    "completes with exit status 0 (after an earlier one the latched fault stops the axis, the "
-    "next posture waits 10 s for in-position and is retried as an InPositionTimeout, exit 0)",
-)
 def test_a_servo_fault_just_after_a_window_aborts(runs: Runs) -> None:
     def servo(a0: float, a1: float) -> list[dict[str, Any]]:
         return [
@@ -676,17 +658,10 @@ def test_a_servo_fault_just_after_a_window_aborts(runs: Runs) -> None:
     assert done.outcome.status == 3, done.outcome.err
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="noise_burst = skip is not obeyed: the burst also makes readings of the window "
-    "invalid, which the runtime counts as a Stale fault (CampaignRuntime.posture maps Invalid:* "
-    "to Stale), and Stale's rule (retry) outranks skip, so the posture is retried",
-)
 def test_a_noise_burst_is_skipped_when_the_campaign_says_skip(runs: Runs) -> None:
     noise = next(c for c in CASES if c.id == "noise")
     case = dataclasses.replace(noise, id="noise-skip", policy=(("noise_burst", "skip"),))
     done = runs.case(case)
     run = done.read()
     [(verdict, _), *_] = run.attempts(0)
-    assert verdict.startswith("Invalid:beta,NoiseBurst")
-    assert verdict.endswith(": skip")
+    assert verdict == "NoiseBurst: skip"  # the burst's invalid readings are not a second fault
