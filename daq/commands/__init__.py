@@ -10,5 +10,6 @@ COMMANDS = (
     "inspect",
     "probe",
     "sim_serve",
+    "report",
     # further commands register here
 )
