@@ -14,6 +14,8 @@ identification at the end (the command does it on the closed file), progress dis
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import dataclasses
 import fcntl
 import functools
@@ -204,7 +206,9 @@ async def execute(
     rec: Recorder | None = None
     runtime: CampaignRuntime | None = None
     sim_start: dict[str, Any] | None = None
+    watch: asyncio.Task[None] | None = None
     wall0, clock0 = time.monotonic(), conn.clock.now()
+    skipped0 = _skipped(conn)
     try:
         kinds = {n: d.driver for n, d in campaign.rig.spec.devices.items()}
         roles = roles_from_drivers(conn.drivers, kinds)
@@ -231,6 +235,8 @@ async def execute(
         runtime.progress.total = total
         await runtime.start()
         sim_start = conn.sim.counts() if conn.sim is not None else None
+        if conn.sim is not None:
+            watch = asyncio.get_running_loop().create_task(_watch_behind(conn.sim.rig, runtime))
         if resume:
             runtime.event("resume", "runtime", f"continuing at posture {done + 1}")
         moves = moves_of(plan)
@@ -260,6 +266,10 @@ async def execute(
             _set(rec, "state", "stopped")
         raise
     finally:
+        if watch is not None:
+            watch.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await watch
         if runtime is not None:
             await runtime.stop()
         if rec is not None and sim_start is not None:
@@ -267,12 +277,36 @@ async def execute(
             _set(rec, "sim_counts", json.dumps(counts))
         if rec is not None:
             wall = time.monotonic() - wall0
-            clock = conn.clock.now() - clock0
+            # what the rig achieved: clock time less what an in-process simulator gave up
+            clock = conn.clock.now() - clock0 - (_skipped(conn) - skipped0)
             _set(rec, "clock_ratio", clock / wall if wall > 0 else math.nan)
             rec.close()
         for fd in locks:
             os.close(fd)
         await conn.close()
+
+
+def _skipped(conn: Any) -> float:
+    """Clock seconds an in-process simulated rig gave up so far (0 for other back-ends)."""
+    return float(getattr(getattr(conn.sim, "rig", None), "skipped", 0.0) or 0.0)
+
+
+async def _watch_behind(sim_rig: Any, runtime: CampaignRuntime, period: float = 1.0) -> None:
+    """An in-process simulated rig on a scaled clock that gives up backlog (the host cannot hold
+    the speed) says so in the run: a `behind` event with the clock seconds not simulated, each
+    time more were given up (checked every `period` wall seconds)."""
+    seen = 0.0
+    while True:
+        await asyncio.sleep(period)
+        skipped = float(sim_rig.skipped)
+        if skipped > seen:
+            runtime.event(
+                "behind",
+                "sim",
+                f"{skipped - seen:.3f} s of clock time not simulated "
+                f"({skipped:.3f} s in all): the host cannot hold the clock's speed",
+            )
+            seen = skipped
 
 
 def _record_plan(rec: Recorder, plan: Plan, offset: int = 0) -> None:

@@ -30,6 +30,11 @@ def _rate(before: dict[str, Any], after: dict[str, Any]) -> float:
     return n / span if span > 0 else 0.0
 
 
+def _skipped(conn: Any) -> float:
+    """Clock seconds an in-process simulated rig gave up so far (0 for any other back-end)."""
+    return float(getattr(getattr(conn.sim, "rig", None), "skipped", 0.0) or 0.0)
+
+
 async def probe(
     rig: Rig, seconds: float = 1.0, endpoints: dict[str, Any] | None = None
 ) -> list[dict[str, Any]]:
@@ -45,8 +50,26 @@ async def probe(
     try:
         await conn.clock.sleep(SETTLE)  # streams start, queues drain
         before = {n: d.health() for n, d in conn.drivers.items()}
+        skipped0 = _skipped(conn)
         await conn.clock.sleep(seconds)
         rows = []
+        behind = _skipped(conn) - skipped0
+        if behind > 0:  # the in-process simulator could not hold its clock: not healthy
+            rows.append(
+                {
+                    "device": "sim",
+                    "driver": "simulated rig",
+                    "channel": "clock",
+                    "value": behind,
+                    "unit": "s",
+                    "raw": None,
+                    "rate_hz": 0.0,
+                    "status": f"fell behind: {behind:.3f} s of clock time not simulated",
+                    "valid": False,
+                    "gaps": 0,
+                    "parse_errors": 0,
+                }
+            )
         for dev_name, driver in conn.drivers.items():
             health = driver.health()
             for ch in driver.channels:
