@@ -5,12 +5,17 @@ events: start, fault, retry, pause, guard stop, adapt, stop...) and of every com
 with the progress after it. Observers are called in the event loop, synchronously, and must not
 block or raise: one that needs to do I/O (a broker) queues the message and returns; an exception
 from an observer is logged and the observer is dropped, the run goes on.
+
+An observer that has something of its own to record in the run (a telemetry client's dropped
+messages) defines `attach(record)`: it is given the runtime's `event(kind, source, detail)`,
+which records an /events row and tells every observer of it, itself included (so it must not
+record from inside its own `on_event` of that row).
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, Protocol, runtime_checkable
 
 log = logging.getLogger(__name__)
@@ -28,8 +33,17 @@ class RunObserver(Protocol):
 class Observers:
     """The observers of one run; a failing one is logged once and dropped."""
 
-    def __init__(self, observers: list[RunObserver] | None = None) -> None:
+    def __init__(
+        self,
+        observers: list[RunObserver] | None = None,
+        record: Callable[[str, str, str], None] | None = None,
+    ) -> None:
         self.items: list[RunObserver] = list(observers or [])
+        if record is not None:
+            for obs in self.items:
+                attach = getattr(obs, "attach", None)
+                if attach is not None:
+                    attach(record)
 
     def _call(self, name: str, *args: Any) -> None:
         for obs in list(self.items):

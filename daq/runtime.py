@@ -190,7 +190,7 @@ class CampaignRuntime:
         stand at its start (`daq.recovery.approach` on the campaign's plan)."""
         self.conn, self.roles, self.rec, self.opt = conn, roles, recorder, options
         self.approach = approach
-        self.observers = Observers(list(observers))
+        self.observers = Observers(list(observers), record=self.event)
         self.control = control or RunControl()
         self.clock = conn.clock
         self.servo = conn.drivers[roles.servo]
