@@ -79,12 +79,14 @@ def recorded_settings(campaign_text: str | None, where: str) -> IdentifySettings
         if not isinstance(value, dict):
             raise InputError(where, f"/campaign {key}", "must be a table")
         tables[key] = value
-    try:
-        ident = IdentifySpec.model_validate(tables["identify"])
-        meta = CampaignMeta.model_validate(tables["campaign"])
-    except ValidationError as exc:
-        err = input_error(exc, where)
-        raise InputError(where, f"/campaign {err.key}", err.message) from None
+    specs: dict[str, Any] = {}
+    for key, model in (("identify", IdentifySpec), ("campaign", CampaignMeta)):
+        try:
+            specs[key] = model.model_validate(tables[key])
+        except ValidationError as exc:
+            err = input_error(exc, where, prefix=key)
+            raise InputError(where, f"/campaign {err.key}", err.message) from None
+    ident, meta = specs["identify"], specs["campaign"]
     return IdentifySettings(
         method=ident.method,
         fixed=tuple(ident.fix),

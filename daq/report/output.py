@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import errno
 import os
 import shutil
 import stat
@@ -68,12 +69,12 @@ def check_report_dir(
     path = Path(raw.rstrip(os.sep) or raw)
     try:
         st = os.stat(path)
-    except FileNotFoundError:
-        st = None
     except OSError as exc:
-        raise OutputError(raw, OPTION, f"cannot check: {exc.strerror or exc}") from None
+        if not isinstance(exc, FileNotFoundError) and exc.errno != errno.ENAMETOOLONG:
+            raise OutputError(raw, OPTION, f"cannot check: {exc.strerror or exc}") from None
+        st = None  # a new name, which the safe writer checks
     if st is None:
-        if path.is_symlink():
+        if os.path.islink(path):
             raise OutputError(raw, OPTION, "is a symbolic link to nothing, refused")
         target = check_output(Output(path, OPTION), inputs)
         return ReportDir(raw, target, exists=False)
