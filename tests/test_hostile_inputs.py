@@ -1,6 +1,6 @@
 """Hostile file contents for every command and every file format: mutated and mis-encoded geometry
 TOML (synth, identify, and through a rig file probe and sim serve), mutated rig TOML (probe, sim
-serve), damaged run files (identify, inspect), broken endpoints JSON (probe); generated with
+serve), damaged run files (identify, inspect, report), broken endpoints JSON (probe); generated with
 hypothesis where a key and a value are drawn. What each case asserts: `tests.test_hostile_kit`.
 """
 
@@ -841,6 +841,126 @@ def run_file_cases() -> list[Case]:
     return cases
 
 
+# `daq report` reads what identify reads (a sample of the damage above) and the optional parts
+# of a run of daq run (acquisition columns, /events, /campaign), planted here in the synthetic run
+_REPORT_SAMPLE = (
+    "joints-as-strings",
+    "valid-as-floats",
+    "phi-7-rows",
+    "format-deleted",
+    "format_version=2",
+    "calibration-as-dataset",
+    "postures-deleted",
+    "nominal-not-TOML",
+    "truth-bad-geometry",
+    "declares-20-million-rows",
+    "soft-link-loop",
+    "truncated-to-60%",
+    "a-TOML-file",
+    "empty-hdf5-file",
+)
+
+
+def _events(**columns: Any) -> Callable[[h5py.File], None]:
+    """An /events group of daq run's columns (two rows), with `columns` replacing some (None
+    leaves one out)."""
+    good: dict[str, Any] = {
+        "t_clock": np.array([0.0, 1.0]),
+        "t_host": np.array([0.0, 1.0]),
+        "kind": np.array([b"start", b"stop"]),
+        "source": np.array([b"runtime", b"runtime"]),
+        "posture": np.array([-1, 0]),
+        "detail": np.array([b"", b"completed"]),
+    }
+
+    def fn(f: h5py.File) -> None:
+        g = f.create_group("events")
+        for name, data in {**good, **columns}.items():
+            if data is not None:
+                g.create_dataset(name, data=data)
+
+    return fn
+
+
+def _campaign(text: str) -> Callable[[h5py.File], None]:
+    return replace_dataset("campaign", text)
+
+
+_REPORT_EXTRAS: list[tuple[str, Setup, tuple[str, ...]]] = [
+    (
+        "settle_s-as-strings",
+        edit_run(replace_dataset("postures/settle_s", np.array([b"0.1"] * N))),
+        ("/postures/settle_s", "numbers"),
+    ),
+    (
+        "settle_s-7-rows",
+        edit_run(replace_dataset("postures/settle_s", np.zeros(7))),
+        ("/postures/settle_s", "7 rows"),
+    ),
+    (
+        "std_joints-Nx5",
+        edit_run(replace_dataset("postures/std_joints", np.zeros((N, 5)))),
+        ("/postures/std_joints", "(30, 6)"),
+    ),
+    (
+        "std_lvdt-as-group",
+        edit_run(lambda f: f.create_group("postures/std_lvdt")),
+        ("/postures/std_lvdt", "group"),
+    ),
+    (
+        "quality-as-floats",
+        edit_run(replace_dataset("postures/quality", np.zeros(N))),
+        ("/postures/quality", "strings"),
+    ),
+    ("events-as-dataset", edit_run(replace_dataset("events", np.zeros(3))), ("/events",)),
+    ("events-kind-missing", edit_run(_events(kind=None)), ("/events/kind", "missing")),
+    (
+        "events-columns-of-different-lengths",
+        edit_run(_events(t_clock=np.zeros(5))),
+        ("/events", "different lengths"),
+    ),
+    (
+        "events-t_clock-as-strings",
+        edit_run(_events(t_clock=np.array([b"0", b"1"]))),
+        ("/events/t_clock", "numbers"),
+    ),
+    ("campaign-not-TOML", edit_run(_campaign("[[[")), ("/campaign", "TOML")),
+    (
+        "campaign-holdout-2",
+        edit_run(_campaign("[identify]\nholdout = 2.0\n")),
+        ("/campaign identify.holdout",),
+    ),
+    (
+        "campaign-seed-negative",
+        edit_run(_campaign("[campaign]\nseed = -1\n")),
+        ("/campaign campaign.seed",),
+    ),
+    (
+        "campaign-identify-a-number",
+        edit_run(_campaign("identify = 3\n")),
+        ("/campaign identify", "table"),
+    ),
+    ("campaign-as-group", edit_run(lambda f: f.create_group("campaign")), ("/campaign",)),
+]
+
+
+def report_cases() -> list[Case]:
+    sample = [m for m in _run_mutations() if m[0] in _REPORT_SAMPLE]
+    assert len(sample) == len(_REPORT_SAMPLE)
+    return [
+        Case(
+            name,
+            "report",
+            "run file",
+            ("report", "run.h5", "--out", "rep"),
+            setup,
+            says=says,
+            env=tuple(FAST_HDF5_DEADLINE.items()),
+        )
+        for name, setup, says in [*sample, *_REPORT_EXTRAS]
+    ]
+
+
 # -- endpoints JSON (probe --endpoints) ---------------------------------------------------------
 
 _EP_GOOD = {"can": {"interface": "virtual", "channel": "x"}, "serial": "tty"}
@@ -894,6 +1014,7 @@ CASES: list[Case] = [
     *rig_cases(),
     *rig_text_cases(),
     *run_file_cases(),
+    *report_cases(),
     *endpoint_cases(),
 ]
 

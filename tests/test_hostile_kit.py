@@ -31,11 +31,12 @@ posture CSV, in that order in the table (`check` and `run` cases: `tests.test_ho
 | synth     |  114 |    0 |    0 |    0 |   40 |   16 |    1 |    1 |    0 |    0 |   172 |
 | identify  |   74 |    0 |  113 |    0 |   77 |   18 |    3 |   32 |    0 |    0 |   317 |
 | inspect   |    0 |    0 |   83 |    0 |   14 |    3 |    3 |    0 |    0 |    0 |   103 |
+| report    |    0 |    0 |   28 |    0 |   39 |    9 |    0 |    0 |    0 |    0 |    76 |
 | probe     |   16 |   52 |    0 |   21 |   13 |    8 |    1 |    1 |    0 |    0 |   112 |
 | sim serve |   16 |   50 |    0 |    0 |   42 |    3 |    0 |    5 |    0 |    0 |   116 |
 | check     |    0 |    0 |    0 |    0 |   22 |   20 |    0 |    0 |  101 |   22 |   165 |
 | run       |    0 |    0 |   15 |    0 |   31 |    9 |    0 |    0 |   46 |    5 |   106 |
-| total     |  220 |  102 |  211 |   21 |  239 |   82 |    8 |   39 |  147 |   27 |  1096 |
+| total     |  220 |  102 |  239 |   21 |  278 |   91 |    8 |   39 |  147 |   27 |  1172 |
 
 `python -m tests.test_hostile_kit` prints the table.
 """
@@ -65,7 +66,17 @@ from tests.conftest import EXAMPLE, ROOT
 
 RIG_EXAMPLE = ROOT / "examples" / "rig.toml"
 
-COMMANDS = ("daq", "synth", "identify", "inspect", "probe", "sim serve", "check", "run")
+COMMANDS = (
+    "daq",
+    "synth",
+    "identify",
+    "inspect",
+    "report",
+    "probe",
+    "sim serve",
+    "check",
+    "run",
+)
 KINDS = (
     "geometry TOML",
     "rig TOML",

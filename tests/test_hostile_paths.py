@@ -68,6 +68,7 @@ INPUT_SLOTS: dict[str, tuple[str, tuple[str, ...]]] = {
     "run": ("identify", ("identify", "X", "--json", "s.json", "--save")),
     "nominal": ("identify", ("identify", "run.h5", "--model", "X", "--out-model", "m.toml")),
     "inspected-run": ("inspect", ("inspect", "X")),
+    "reported-run": ("report", ("report", "X", "--out", "rep")),
     "rig": ("probe", ("probe", "X", "--seconds", "0.05")),
     "served-rig": ("sim serve", ("sim", "serve", "X", "--endpoints", "ep.json")),
 }
@@ -144,6 +145,61 @@ def output_cases() -> list[Case]:
                 cases.append(
                     Case(f"{slot}-{name}-with-force", cmd, "path", (*full, "--force"), setup)
                 )
+    return cases
+
+
+# `daq report --out DIR`: a directory, so its own table (an existing directory is no error with
+# --force); (name, DIR, setup, words, which: "both" without and with --force, "plain" without,
+# "force" with it only)
+REPORT_OUTPUTS: list[tuple[str, str, Setup | None, tuple[str, ...], str]] = [
+    ("FIFO", "x", fifo("x"), ("FIFO", "expected a directory"), "both"),
+    ("/dev/null", "/dev/null", None, ("device node",), "both"),
+    ("/dev/full", "/dev/full", None, ("device node",), "both"),
+    ("symlink-to-/dev/null", "x", symlink("x", "/dev/null"), ("device node",), "both"),
+    ("symlink-to-a-FIFO", "x", both(fifo("f"), symlink("x", "f")), ("FIFO",), "both"),
+    ("dangling-symlink", "x", symlink("x", "nothere"), ("symbolic link",), "both"),
+    ("regular-file", "old", text("old", "precious\n"), ("regular file",), "both"),
+    ("directory-without-force", "sub", mkdir("sub"), ("--force",), "plain"),
+    ("dot-without-force", ".", None, ("--force",), "plain"),
+    ("missing-parent", "nodir/x", None, ("nodir",), "plain"),
+    ("parent-is-a-file", "geo.toml/x", None, ("geo.toml",), "plain"),
+    ("300-character-name", LONG, None, ("longer than",), "plain"),
+    ("newline-in-name", "a\nb", None, ("a\\nb", "control character"), "plain"),
+    ("empty-name", "", None, ("empty",), "plain"),
+    (
+        "index.html-is-a-FIFO",
+        "sub",
+        both(mkdir("sub"), fifo("sub/index.html")),
+        ("index.html", "FIFO"),
+        "force",
+    ),
+    (
+        "a-figure-is-a-directory",
+        "sub",
+        both(mkdir("sub"), mkdir("sub/cost.png")),
+        ("cost.png", "directory"),
+        "force",
+    ),
+    (
+        "index.html-is-the-run-via-symlink",
+        "sub",
+        both(mkdir("sub"), symlink("sub/index.html", "../run.h5")),
+        ("input",),
+        "force",
+    ),
+    ("DIR-is-the-run", "run.h5", None, ("input",), "both"),
+]
+
+
+def report_output_cases() -> list[Case]:
+    cases = []
+    for name, path, setup, says, which in REPORT_OUTPUTS:
+        argv = ("report", "run.h5", "--out", path, "--no-identify")
+        if which in ("both", "plain"):
+            cases.append(Case(f"out-{name}", "report", "path", argv, setup, says=says))
+        if which in ("both", "force"):
+            full = (*argv, "--force")
+            cases.append(Case(f"out-{name}-with-force", "report", "path", full, setup, says=says))
     return cases
 
 
@@ -434,6 +490,15 @@ ARGUMENTS: list[tuple[str, str, tuple[str, ...], tuple[str, ...]]] = [
     ("--holdout-0.99", "identify", ("identify", "run.h5", "--holdout", "0.99"), ()),
     ("unknown-option", "identify", ("identify", "run.h5", "--bogus"), ("--bogus",)),
     ("no-run", "identify", ("identify",), ("RUN",)),
+    ("no-run", "report", ("report", "--out", "rep"), ("RUN",)),
+    ("no-out", "report", ("report", "run.h5"), ("--out",)),
+    ("--holdout-nan", "report", ("report", "run.h5", "--out", "r", "--holdout", "nan"), ()),
+    ("--seed-abc", "report", ("report", "run.h5", "--out", "r", "--seed", "abc"), ("seed",)),
+    ("--method-bogus", "report", ("report", "run.h5", "--out", "r", "--method", "x"), ()),
+    ("--fix-unknown", "report", ("report", "run.h5", "--out", "r", "--fix", "x.l"), ("x.l",)),
+    ("--fix-everything", "report", ("report", "run.h5", "--out", "r", "--fix", "*"), ("*",)),
+    ("--loss-bogus", "report", ("report", "run.h5", "--out", "r", "--loss", "x"), ("--loss",)),
+    ("unknown-option", "report", ("report", "run.h5", "--out", "r", "--json"), ("--json",)),
     ("no-run", "inspect", ("inspect",), ("RUN",)),
     ("two-runs", "inspect", ("inspect", "run.h5", "run.h5"), ()),
     ("unknown-option", "inspect", ("inspect", "run.h5", "--json"), ("--json",)),
@@ -497,6 +562,7 @@ PIPE_CASES = [
 CASES: list[Case] = [
     *input_cases(),
     *output_cases(),
+    *report_output_cases(),
     *same_file_cases(),
     *BYTES_CASES,
     *argument_cases(),
@@ -517,7 +583,10 @@ def test_every_writing_command_faces_every_node_and_its_inputs() -> None:
         for node in ("FIFO", "/dev/null", "/dev/full", "symlink-to-/dev/null"):
             for suffix in ("", "-with-force"):
                 assert f"{cmd}/path/{slot}-{node}{suffix}".replace(" ", "-") in ids
-    for cmd in ("synth", "identify", "sim serve"):
+    for node in ("FIFO", "/dev/null", "/dev/full", "symlink-to-/dev/null"):
+        for suffix in ("", "-with-force"):
+            assert f"report/path/out-{node}{suffix}" in ids
+    for cmd in ("synth", "identify", "sim serve", "report"):
         assert any(c.command == cmd and "input" in c.says and "--force" in c.argv for c in CASES), (
             cmd
         )
