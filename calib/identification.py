@@ -9,7 +9,11 @@ Two methods reach the same optimum on consistent data:
 - `ik-residual`: inverse-kinematic residuals lambda(X) - lambda_measured with the unmeasured psi,
   theta of every posture as nuisance unknowns, a sparse Jacobian, no forward kinematics at all.
 
-Both use `scipy.optimize.least_squares` with bounds as lsqnonlin (dogbox by default: on this
+With the linear loss both are solved by Gauss-Newton first (`calib.gauss_newton`; ik-residual
+with the nuisance tilts eliminated posture by posture, `calib.variable_projection`, linear in the
+number of postures), which gives way to least_squares when a bound becomes active, the Jacobian
+is rank-deficient or no step decreases the cost. Robust losses, and that fallback, use
+`scipy.optimize.least_squares` with bounds as lsqnonlin (dogbox by default: on this
 problem it needs about a third of the iterations of trust-region-reflective). A trial
 step that makes a posture unassemblable returns non-finite residuals, which the solver rejects by
 shrinking its trust region. The cost is recorded at every accepted iterate (the paper's Fig. 4).
@@ -29,13 +33,14 @@ import scipy.sparse as sp
 from scipy.optimize import least_squares
 
 from calib.errors import GeometryError, IdentificationError
+from calib.fk_jacobian import computed_pose_derivatives, weighted_pose_error_jacobian
+from calib.gauss_newton import gauss_newton, normal_equation_step
 from calib.geometry import Geometry
 from calib.kinematics import chain_terms, forward_kinematics, inverse_kinematics, pose_jacobian
 from calib.measurements import Measurements, SensorNoise
 from calib.model import (
     POSE4,
     chain_diagonal,
-    computed_pose_jacobian,
     ik_parameter_jacobian,
     ik_residual_components,
     measured_pose4,
@@ -53,12 +58,17 @@ from calib.statistics import (
     covariance_from_svd,
     standard_deviations,
 )
+from calib.variable_projection import eliminated_step
 from calib.workspace import unreachable_reason
 
 log = logging.getLogger(__name__)
 
 METHODS = ("fk", "ik-residual")
 LOSSES = ("linear", "soft_l1", "huber", "cauchy", "arctan")
+SOLVERS = ("auto", "dogbox", "trf")
+"""`auto`: Gauss-Newton (`calib.gauss_newton`) for the linear loss, falling back to dogbox when
+a bound is reached, the Jacobian is rank-deficient or no step decreases the cost; dogbox for the
+robust losses. `dogbox`, `trf`: scipy's least_squares with that method throughout."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,7 +83,7 @@ class IdentifyOptions:
     noise: SensorNoise = dataclasses.field(default_factory=SensorNoise)
     lower: np.ndarray | None = None
     upper: np.ndarray | None = None
-    solver: str = "dogbox"
+    solver: str = "auto"
     max_nfev: int = 100
     ftol: float = 1e-10
     xtol: float = 1e-10
@@ -82,8 +92,8 @@ class IdentifyOptions:
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
-        if self.solver not in ("dogbox", "trf"):
-            raise ValueError(f"solver must be 'dogbox' or 'trf', got {self.solver!r}")
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
         if self.loss not in LOSSES:
             raise ValueError(f"loss must be one of {LOSSES}, got {self.loss!r}")
 
@@ -176,6 +186,7 @@ class _FkProblem:
         self.cache = _Evaluations()
         self.history: list[float] = []
         self.linear: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.last_jacobian: tuple[bytes, np.ndarray, np.ndarray] | None = None
 
     def _guess(self, x: np.ndarray) -> np.ndarray:
         """FK starting poses for x: the last Jacobian point's solution moved along dX/dp."""
@@ -226,12 +237,21 @@ class _FkProblem:
         if state is None:  # cannot happen at an accepted point; keep the solver honest anyway
             raise IdentificationError("Jacobian requested at an unassemblable parameter vector")
         g, poses, r = state
-        p = self.full(x)
-        dxc, _ = computed_pose_jacobian(self.space, p, g, poses)
-        self.linear = (x.copy(), poses, dxc[:, :, self.free])
-        de = measured_pose_jacobian(g, self.m) - dxc[:, POSE4, :]
-        J = np.einsum("nij,njk->nik", self.W, de[:, :, self.free]).reshape(-1, int(self.free.sum()))
+        key = x.tobytes()
+        if self.last_jacobian is not None and self.last_jacobian[0] == key:
+            return self.last_jacobian[1], r
+        dxc, jinv = computed_pose_derivatives(self.space, self.full(x), g, poses, self.free)
+        self.linear = (x.copy(), poses, dxc)
+        dxm = measured_pose_jacobian(g, self.m)[:, :, self.free]
+        J = weighted_pose_error_jacobian(self.W, dxm, dxc)
+        self.last_jacobian = (key, J, jinv)  # for the statistics at the solution
         return J, r
+
+    def gauss_newton_step(
+        self, x: np.ndarray, r: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, float]:
+        """The Gauss-Newton step at an accepted iterate (its cost recorded, as by `jac`)."""
+        return normal_equation_step(self.jac(x), r)
 
     def parameter_jacobian(self, x: np.ndarray) -> np.ndarray:
         return self._jacobian(x)[0]
@@ -246,7 +266,10 @@ class _FkProblem:
         g, poses, _ = state
         e = measured_pose4(g, self.m) - poses[:, POSE4]
         e[:, 3] = wrap_angle(e[:, 3])
-        _, jinv = computed_pose_jacobian(self.space, self.full(x), g, poses)
+        if self.last_jacobian is not None and self.last_jacobian[0] == x.tobytes():
+            jinv = self.last_jacobian[2]
+        else:
+            jinv = np.linalg.inv(pose_jacobian(g, poses))
         m_eq = e.size
         return e, pose_error_components(g, self.m, jinv, noise), (m_eq - x.size) / m_eq
 
@@ -318,6 +341,16 @@ class _IkProblem:
         cols = np.concatenate([self.cols_p, self.nf + self.cols_q, self.nf + self.n + self.cols_q])
         J = sp.csr_matrix((data, (rows, cols)), shape=(6 * self.n, self.nf + 2 * self.n))
         return J.toarray() if self.dense else J
+
+    def gauss_newton_step(
+        self, x: np.ndarray, r: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, float]:
+        """The Gauss-Newton step at an accepted iterate with the tilts eliminated posture by
+        posture (`calib.variable_projection`); its cost recorded, as by `jac`."""
+        rw, jp, jq = self.blocks(x)
+        self.history.append(0.5 * float(np.sum(rw * rw)))
+        dp, dq, g, predicted = eliminated_step(rw, jp, jq)
+        return np.concatenate([dp, dq[:, 0], dq[:, 1]]), g, predicted
 
     def noise_components(
         self, x: np.ndarray, noise: SensorNoise
@@ -475,29 +508,32 @@ def _solve(
     upper: np.ndarray,
 ):
     """One weighted solve from the nominal; returns the problem (with its cost history) and the
-    solver's result."""
-    nf = int(free.sum())
-    problem: _FkProblem | _IkProblem
-    if opt.method == "fk":
-        _, jinv = computed_pose_jacobian(space, p0, space.reference, poses0)
-        W = pose_error_whitening(space.reference, m, jinv, noise)
-        problem = _FkProblem(space, m, p0, free, poses0, W, noise)
-        x0, lo, hi = p0[free], lower[free], upper[free]
-        tr_solver = "exact"
-    else:
-        cov = ik_residual_components(space.reference, m, poses0, noise).sum(axis=0)
-        dense = 6 * len(m) * (nf + 2 * len(m)) <= 4_000_000
-        problem = _IkProblem(space, m, p0, free, whitening(cov), dense, noise)
-        x0 = np.concatenate([p0[free], poses0[:, 3], poses0[:, 4]])
-        lo = np.concatenate([lower[free], np.full(2 * len(m), -np.inf)])
-        hi = np.concatenate([upper[free], np.full(2 * len(m), np.inf)])
-        tr_solver = "exact" if dense else "lsmr"
+    solver's result. With solver `auto` and the linear loss, Gauss-Newton first; should it give
+    way (see `calib.gauss_newton`), a fresh problem is solved by least_squares from the start."""
+    args = (opt, space, m, p0, free, poses0, noise, lower, upper)
+    problem, x0, lo, hi, tr_solver = _problem(*args)
+    if opt.solver == "auto" and opt.loss == "linear":
+        fast = gauss_newton(
+            problem.fun,
+            problem.gauss_newton_step,
+            np.clip(x0, lo, hi),
+            lo,
+            hi,
+            ftol=opt.ftol,
+            xtol=opt.xtol,
+            gtol=opt.gtol,
+            max_nfev=opt.max_nfev,
+        )
+        if fast.fallback is None:
+            return problem, fast
+        log.info("Gauss-Newton gives way to least_squares: %s", fast.fallback)
+        problem, x0, lo, hi, tr_solver = _problem(*args)
     sol = least_squares(
         problem.fun,
         np.clip(x0, lo, hi),
         jac=problem.jac,
         bounds=(lo, hi),
-        method=opt.solver,
+        method="dogbox" if opt.solver == "auto" else opt.solver,
         x_scale="jac",
         loss=opt.loss,
         f_scale=opt.f_scale,
@@ -510,6 +546,37 @@ def _solve(
         **({"tr_options": {"atol": 1e-10, "btol": 1e-10}} if tr_solver == "lsmr" else {}),
     )
     return problem, sol
+
+
+def _problem(
+    opt: IdentifyOptions,
+    space: ParameterSpace,
+    m: Measurements,
+    p0: np.ndarray,
+    free: np.ndarray,
+    poses0: np.ndarray,
+    noise: SensorNoise,
+    lower: np.ndarray,
+    upper: np.ndarray,
+) -> tuple[_FkProblem | _IkProblem, np.ndarray, np.ndarray, np.ndarray, str]:
+    """The weighted problem of the method, its start, bounds and least_squares' tr_solver."""
+    nf = int(free.sum())
+    problem: _FkProblem | _IkProblem
+    if opt.method == "fk":
+        jinv = np.linalg.inv(pose_jacobian(space.reference, poses0))
+        W = pose_error_whitening(space.reference, m, jinv, noise)
+        problem = _FkProblem(space, m, p0, free, poses0, W, noise)
+        x0, lo, hi = p0[free], lower[free], upper[free]
+        tr_solver = "exact"
+    else:
+        cov = ik_residual_components(space.reference, m, poses0, noise).sum(axis=0)
+        dense = 6 * len(m) * (nf + 2 * len(m)) <= 4_000_000
+        problem = _IkProblem(space, m, p0, free, whitening(cov), dense, noise)
+        x0 = np.concatenate([p0[free], poses0[:, 3], poses0[:, 4]])
+        lo = np.concatenate([lower[free], np.full(2 * len(m), -np.inf)])
+        hi = np.concatenate([upper[free], np.full(2 * len(m), np.inf)])
+        tr_solver = "exact" if dense else "lsmr"
+    return problem, x0, lo, hi, tr_solver
 
 
 STROKE_TOLERANCE = 0.01  # m: a reading this far outside a slider's stroke cannot be real

@@ -1,0 +1,45 @@
+"""The weighted output-error Jacobian of eq. (4), assembled without the dense 56-column blocks.
+
+The computed pose depends on chain c's nine parameters only through lambda_c, so by the implicit
+function theorem dX_c/dp_(c,k) = -(dIK/dX)^-1[:, c] dlambda_c/dp_(c,k): one outer product per
+posture instead of a (N, 6, 6, 9) block scattered into 56 columns and multiplied by the
+whitening with einsum (`calib.model.computed_pose_jacobian`, which this module matches to
+rounding). Vectorised over postures; nothing here solves anything or checks assembly: the poses
+must be forward-kinematics solutions of the geometry (finite).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from calib.geometry import Geometry
+from calib.kinematics import chain_terms, pose_jacobian
+from calib.model import POSE4, ik_parameter_jacobian
+from calib.parameters import L0_INDEX, ParameterSpace
+
+
+def computed_pose_derivatives(
+    space: ParameterSpace, p: np.ndarray, g: Geometry, poses: np.ndarray, free: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """dX_c/dp over the free parameters (N, 6, nf) of the FK solutions `poses` (N, 6) of the
+    geometry g = space.to_geometry(p), and (dIK/dX)^-1 (N, 6, 6). The device's L0 and gamma
+    do not move the computed pose: their columns are zero."""
+    t = chain_terms(g, poses)
+    jinv = np.linalg.inv(pose_jacobian(g, poses, t))
+    dlam = ik_parameter_jacobian(space, p, g, poses, t)  # (N, 6 chains, 9)
+    n = poses.shape[0]
+    chains = -(jinv[:, :, :, None] * dlam[:, None, :, :]).reshape(n, 6, L0_INDEX)
+    out = np.zeros((n, 6, int(free.sum())))
+    chain_free = free[:L0_INDEX]
+    k = int(chain_free.sum())
+    out[:, :, :k] = chains[:, :, chain_free] if k < L0_INDEX else chains
+    return out, jinv
+
+
+def weighted_pose_error_jacobian(
+    W: np.ndarray, dxm_free: np.ndarray, dxc_free: np.ndarray
+) -> np.ndarray:
+    """d(W e)/dp (4N, nf) of the whitened pose errors e = X_m - X_c[POSE4], from the whitening
+    W (N, 4, 4), dX_m/dp (N, 4, nf) and dX_c/dp (N, 6, nf), rows posture by posture."""
+    de = dxm_free - dxc_free[:, POSE4, :]
+    return np.matmul(W, de).reshape(-1, de.shape[2])
