@@ -941,6 +941,11 @@ _REPORT_EXTRAS: list[tuple[str, Setup, tuple[str, ...]]] = [
         ("/campaign identify", "table"),
     ),
     ("campaign-as-group", edit_run(lambda f: f.create_group("campaign")), ("/campaign",)),
+    (
+        "campaign-fixes-an-unknown-parameter",
+        edit_run(_campaign('[identify]\nfix = ["chain9.l"]\n')),
+        ("/campaign identify.fix", "chain9.l"),
+    ),
 ]
 
 

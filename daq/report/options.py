@@ -21,6 +21,7 @@ from typing import Any
 
 from calib import IdentifyOptions, InputError
 from calib.files import parse_toml
+from calib.parameters import match_names
 
 DEFAULTS_SOURCE = "the defaults of daq identify"
 CAMPAIGN_SOURCE = "the campaign's [identify] recorded in /campaign"
@@ -87,6 +88,10 @@ def recorded_settings(campaign_text: str | None, where: str) -> IdentifySettings
             err = input_error(exc, where, prefix=key)
             raise InputError(where, f"/campaign {err.key}", err.message) from None
     ident, meta = specs["identify"], specs["campaign"]
+    try:
+        match_names(ident.fix)
+    except InputError as exc:
+        raise InputError(where, "/campaign identify.fix", f"{exc.key!r} {exc.message}") from None
     return IdentifySettings(
         method=ident.method,
         fixed=tuple(ident.fix),
