@@ -174,12 +174,14 @@ def check_figures(report: Path) -> list[str]:
 
 
 def test_every_figure_of_a_campaign_run_is_a_png_with_content(campaign_report: Path) -> None:
-    # all ten figures are on the page, each a PNG of its stated size with more than 10 grey levels
+    # the page shows all ten figures and DIR holds no other PNG; each has the PNG signature, the
+    # size the page states (at least 600 x 200) and more than 10 grey levels
     assert sorted(check_figures(campaign_report)) == sorted(FIGURES)
 
 
 def test_every_figure_of_a_synthetic_run_is_a_png_with_content(synth_dir: Path) -> None:
-    # the seven figures a synthetic run allows (no noise, settle or events), each a real PNG
+    # the page shows the seven figures a synthetic run allows (not noise, settle or events), each
+    # checked as above
     names = check_figures(synth_dir / "report")
     assert sorted(names) == sorted(set(FIGURES) - {"noise.png", "settle.png", "events.png"})
 
@@ -188,8 +190,9 @@ def test_every_figure_of_a_synthetic_run_is_a_png_with_content(synth_dir: Path) 
 
 
 def test_table_one_equals_daq_identify_json_with_a_holdout(synth_dir: Path) -> None:
-    # the page names `daq identify synth.h5 --holdout 0.2 --seed 3`; every one of its 48 Table I
-    # cells (identification and hold-out sets) and the cost history equal that command's JSON
+    # the page names `daq identify synth.h5 --holdout 0.2 --seed 3` (16 postures held out); its
+    # 48 Table I cells cover every Table I key of the JSON (identification and hold-out sets) and
+    # equal that command's JSON, and so does its cost history
     page = page_of(synth_dir / "report")
     assert "--holdout 0.2 --seed 3" in page.by_id["identify-command"]
     summary = identify_json(page, synth_dir)
@@ -216,7 +219,8 @@ def test_table_one_of_a_campaign_run_equals_identify_with_its_campaign_options(
 def test_events_and_retries_are_listed_as_the_run_file_records_them(
     campaign_run: Path, campaign_report: Path
 ) -> None:
-    # the page's count of each event kind equals /events; the drop gave a fault and a retry
+    # the page's count of each event kind equals /events; the drop gave a fault, and as many retry
+    # events as /postures/retries counts
     with h5py.File(campaign_run, "r") as f:
         kinds = Counter(k.decode() for k in f["events/kind"][()])
         retries = int(np.sum(f["postures/retries"][()]))
@@ -239,7 +243,8 @@ def test_a_synthetic_run_says_what_it_does_not_record(synth_dir: Path) -> None:
 
 
 def test_a_run_that_cannot_be_identified_is_reported_without_calibration(tmp_path: Path) -> None:
-    # 10 postures cannot identify 56 parameters: exit 0, the page says why, the shell is drawn
+    # 10 postures cannot identify 56 parameters: exit 0, stdout and the page say why, and DIR
+    # holds only the page and the shell figure
     ok(["synth", "few.h5", "--model", str(EXAMPLE), "--postures", "10", "-q"], tmp_path)
     r = ok(["report", "few.h5", "--out", "rep"], tmp_path)
     assert "no calibration" in r.out
@@ -266,7 +271,7 @@ def test_an_existing_directory_is_refused_without_force_and_kept(
     synth_dir: Path, tmp_path: Path
 ) -> None:
     # without --force: exit 2, one line naming --force, nothing in the directory changed; with
-    # --force: the report's files are written and a file of the user's is kept as it was
+    # --force: the page is replaced, a file of the user's is kept as it was, no temporary file left
     shutil.copy(synth_dir / "synth.h5", tmp_path / "run.h5")
     (tmp_path / "rep").mkdir()
     (tmp_path / "rep" / "index.html").write_text("precious")
@@ -282,7 +287,8 @@ def test_an_existing_directory_is_refused_without_force_and_kept(
 
 
 def test_a_new_directory_appears_whole(synth_dir: Path, tmp_path: Path) -> None:
-    # a new DIR (given with a trailing slash) holds the page and its figure, nothing else is left
+    # a new DIR (given with a trailing slash) holds the page and its one figure, and no temporary
+    # directory is left beside it
     shutil.copy(synth_dir / "synth.h5", tmp_path / "run.h5")
     ok(["report", "run.h5", "--out", "new/", "--no-identify", "-q"], tmp_path)
     assert sorted(os.listdir(tmp_path)) == ["new", "run.h5"]
