@@ -201,6 +201,7 @@ async def execute(
 
     total = campaign.spec.postures.count if plan.stage == "first" else len(plan)
     prior = _first_stage_rows(out, len(plan)) if resume and plan.stage == "first" else []
+    prior_valid = _valid_in(out) if resume else 0
     conn = await connect(campaign.rig)
     locks: list[int] = []
     rec: Recorder | None = None
@@ -215,11 +216,14 @@ async def execute(
         transports = {n: t.kind for n, t in campaign.rig.spec.transports.items()}
         lay = layout(campaign, transports, truth_text(campaign.rig))
         if resume:
+            # another daq run writing it holds the lock: refused before anything is touched
+            os.close(lock_run_file(out))
             rec = Recorder.reopen(out, lay)
         else:
             rec = Recorder.create(out, lay)
             _record_plan(rec, plan)
             rec.set_attr("planned", total)
+        locks.append(lock_run_file(out))  # held while this run writes the file
         done = rec.n_postures
         runtime = CampaignRuntime(
             conn,
@@ -232,6 +236,7 @@ async def execute(
             control=control,
         )
         runtime.progress.done = done
+        runtime.progress.valid = prior_valid
         runtime.progress.total = total
         await runtime.start()
         sim_start = conn.sim.counts() if conn.sim is not None else None
@@ -316,6 +321,13 @@ def _record_plan(rec: Recorder, plan: Plan, offset: int = 0) -> None:
     for row in setpoint_rows:
         rec.add("plan/setpoints", row)
     rec.maybe_flush()
+
+
+def _valid_in(out: Path) -> int:
+    """Valid postures a run file holds already (a resumed run counts on from them)."""
+    from daq.runfile import read_run
+
+    return int(np.sum(read_run(out).valid))
 
 
 def _first_stage_rows(out: Path, k: int) -> list[dict[str, Any]]:

@@ -11,7 +11,8 @@ Before it jumps, the loop makes sure nothing could still happen at the present i
 - its pollers are called: a transport on an in-process bus (python-can's virtual bus has no file
   descriptor) registers one that hands waiting frames to the loop (`add_poller`);
 - an expected answer is waited for in real time (`expect_io`): bytes written to a pty reach the
-  other side through the kernel's tty layer a few microseconds later, not at once;
+  other side through the kernel's tty layer a few microseconds later, not at once (on a loaded
+  host, tens of milliseconds: the wait ends when they arrive, at most EXPECT_IO_WAIT);
 - while an answer from a thread is awaited (`hold`), the time follows the host's real time
   instead of jumping, so that a timeout does not fire only because nothing else was scheduled.
 
@@ -29,7 +30,7 @@ import selectors
 import time
 from collections.abc import Callable, Iterator
 
-EXPECT_IO_WAIT = 0.005  # real seconds at most to wait for an expected answer on a descriptor
+EXPECT_IO_WAIT = 0.05  # real seconds at most to wait for an expected answer on a descriptor
 HOLD_SLICE = 0.01  # real seconds per wait while an answer from a thread is awaited
 
 

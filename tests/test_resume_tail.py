@@ -51,3 +51,42 @@ def test_a_run_stopped_after_its_last_posture_resumes_to_its_end(tmp_path: Path)
     assert "resume" in kinds
     r = daq("run", "--resume", str(run), cwd=tmp_path)
     assert r.returncode == 2 and "the run is finished (16 of 16 postures)" in r.stderr
+
+
+def test_a_run_being_written_is_not_resumed_by_another(tmp_path: Path) -> None:
+    """While a daq run writes its file (it holds a POSIX record lock on it), a second
+    `daq run --resume` of that file is refused with exit 2 and the writer goes on."""
+    import time
+
+    sets = ["--set", "postures.count=16", "--set", "rig.sim.speed=max", "-q", "--no-identify"]
+    camp = str(EXAMPLES / "quick-campaign.toml")
+    writer = subprocess.Popen(
+        [sys.executable, "-m", "daq.cli", "run", camp, "--out", "run.h5", *sets],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    run = tmp_path / "run.h5"
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and writer.poll() is None:
+            try:
+                with h5py.File(run, "r", swmr=True, libver=("v110", "v114")) as f:
+                    if len(f["postures/valid"]) >= 2:
+                        break
+            except (OSError, KeyError):
+                pass
+            time.sleep(0.1)
+        assert writer.poll() is None, writer.communicate()
+        r = daq("run", "--resume", str(run), cwd=tmp_path)
+        assert r.returncode == 2 and "is being written by another daq run" in r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1
+        _, err = writer.communicate(timeout=300)
+        assert writer.returncode == 0, err
+    finally:
+        if writer.poll() is None:
+            writer.kill()
+            writer.communicate()
+    with h5py.File(run, "r") as f:
+        assert f.attrs["state"] == "complete" and len(f["postures/valid"]) == 16
