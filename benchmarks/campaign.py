@@ -264,6 +264,8 @@ def stepped(args: argparse.Namespace, work: Path) -> None:
                 child.mark("ten")
             if k == n:
                 child.mark("last")
+            if k * 10 // n != (k - 1) * 10 // n:  # each tenth
+                child.mark(f"tenth{k * 10 // n}")
             return
         m = SUMMARY.search(line)
         if m:
@@ -347,6 +349,15 @@ def stepped(args: argparse.Namespace, work: Path) -> None:
         (
             f"RSS after {n} postures",
             mib(last.get("VmRSS")) + f", peak so far {mib(last.get('VmHWM'))}",
+        ),
+        (
+            "RSS at each tenth of the postures",
+            " ".join(
+                f"{child.marks[f'tenth{i}'].get('VmRSS', math.nan):.0f}"
+                for i in range(1, 11)
+                if f"tenth{i}" in child.marks
+            )
+            + " MiB",
         ),
         ("RSS growth from 10 % to the end", f"{growth:.1f} KiB per posture"),
         (
@@ -660,6 +671,28 @@ def report_calls(calls: list[tuple[str, float, float, float]], lag: dict[str, An
     print(f"     {matched} of the {len(worst)} largest lags overlap a traced call")
 
 
+def code_line() -> str:
+    """Which code is measured: the git commit, and whether the working tree differs from it."""
+    try:
+        head = subprocess.run(
+            ["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.splitlines()
+    except (OSError, subprocess.CalledProcessError):
+        return "code: not a git checkout"
+    return f"code: commit {head}" + (
+        f", with uncommitted changes to {len(dirty)} tracked files" if dirty else ""
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -693,6 +726,7 @@ def main() -> None:
         work.mkdir(parents=True, exist_ok=True)
     else:
         work = Path(tempfile.mkdtemp(prefix="hexdaq-bench-"))
+    print(code_line())
     try:
         if args.part in ("stepped", "both"):
             stepped(args, work)
