@@ -2,9 +2,10 @@
 
 Tables: `[campaign]` (name, seed, output), `rig` (a rig file's path, or an inline `[rig]` table in
 the rig-file format), `geometry` (the nominal, default the rig's), `[postures]`, `[workspace]`,
-`[motion]`, `[settle]`, `[acquire]`, `[faults]`, `[identify]`; every key and its default is in the
-README. Lengths in m, angles in degrees where a key ends in `_deg`, times in s, like the geometry
-file. Every problem is one `InputError` naming the file, the key, the value and what was expected.
+`[motion]`, `[settle]`, `[acquire]`, `[faults]`, `[identify]`, `[telemetry.mqtt]`; every key and
+its default is in the README. Lengths in m, angles in degrees where a key ends in `_deg`, times in
+s, like the geometry file. Every problem is one `InputError` naming the file, the key, the value
+and what was expected.
 
 `load_campaign(path, overrides)` applies `--set` overrides to the raw document, validates it,
 loads the rig, the geometry and a posture file, and resolves what depends on other keys (the
@@ -17,15 +18,16 @@ the same campaign, so that a run can record it and a resume rebuild the same pla
 from __future__ import annotations
 
 import dataclasses
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import tomli_w
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from calib import Geometry, GeometryError, InputError
-from calib.files import load_toml
+from calib.files import check_regular_input, load_toml
 from calib.identification import LOSSES, METHODS
 from calib.parameters import match_names
 from daq.overrides import Override, apply_overrides, blame
@@ -232,6 +234,79 @@ class IdentifySpec(Strict):
     loss: Literal[LOSSES] = "linear"  # type: ignore[valid-type]
 
 
+_ENV_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+class MqttSpec(Strict):
+    """`[telemetry.mqtt]`: where `daq run` publishes its live status (see daq/telemetry/).
+
+    Checked here: every value's type and range, the topic prefix (MQTT levels without wildcards),
+    the pairs that need each other (`ca_file` needs `tls`, `password_env` needs `user`); the CA
+    file's existence is checked when the campaign is resolved. Not checked here: the password's
+    variable being set and the CA file's contents (`daq run` does both before it connects), the
+    broker being reachable (never: the run does not wait for it).
+    """
+
+    enabled: bool = True
+    host: Annotated[str, Field(min_length=1, max_length=253)] = "localhost"
+    port: Annotated[int, Field(ge=1, le=65535)] | None = None  # resolved: 1883, 8883 with TLS
+    prefix: Annotated[str, Field(min_length=1, max_length=200)] = "hexdaq"
+    qos: Annotated[int, Field(ge=0, le=2)] = 1
+    tls: bool = False
+    ca_file: Annotated[str, Field(min_length=1)] | None = None
+    user: Annotated[str, Field(min_length=1, max_length=256)] | None = None
+    password_env: Annotated[str, Field(min_length=1, max_length=256)] | None = None
+    commands: bool = False
+    queue: Annotated[int, Field(ge=1, le=100_000)] = 1000
+    keepalive: Annotated[int, Field(ge=5, le=3600)] = 30
+    timeout: Annotated[float, Field(gt=0.0, le=60.0, allow_inf_nan=False)] = 5.0
+
+    @field_validator("host")
+    @classmethod
+    def _host(cls, v: str) -> str:
+        if any(c.isspace() or not c.isprintable() for c in v) or "/" in v:
+            raise ValueError(f"{v!r} is not a host name or address")
+        return v
+
+    @field_validator("prefix")
+    @classmethod
+    def _prefix(cls, v: str) -> str:
+        why = None
+        if "+" in v or "#" in v:
+            why = "holds a wildcard (+ or #)"
+        elif v.startswith("$"):
+            why = "starts with $ (the broker's own topics)"
+        elif any(not c.isprintable() for c in v):
+            why = "holds a control character"
+        elif "" in v.split("/"):
+            why = "has an empty level (a leading, trailing or double /)"
+        if why:
+            raise ValueError(f"{v!r} {why}; expected topic levels separated by /, like hexdaq/rig1")
+        return v
+
+    @field_validator("password_env")
+    @classmethod
+    def _env_name(cls, v: str) -> str:
+        if not _ENV_NAME.fullmatch(v):
+            raise ValueError(
+                f"{v!r} is not an environment variable's name (letters, digits, _); give the "
+                "name of the variable that holds the password, not the password"
+            )
+        return v
+
+    @model_validator(mode="after")
+    def _pairs(self) -> MqttSpec:
+        if self.ca_file is not None and not self.tls:
+            raise ValueError("ca_file: given, but tls = false; set tls = true to use it")
+        if self.password_env is not None and self.user is None:
+            raise ValueError("password_env: a password needs a user name (user)")
+        return self
+
+
+class TelemetrySpec(Strict):
+    mqtt: MqttSpec | None = None
+
+
 class CampaignSpec(Strict):
     campaign: CampaignMeta = Field(default_factory=CampaignMeta)
     rig: str | dict[str, Any]
@@ -243,6 +318,7 @@ class CampaignSpec(Strict):
     acquire: AcquireSpec = Field(default_factory=AcquireSpec)
     faults: FaultsSpec = Field(default_factory=FaultsSpec)
     identify: IdentifySpec = Field(default_factory=IdentifySpec)
+    telemetry: TelemetrySpec | None = None
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -492,6 +568,7 @@ def _resolve(doc: dict[str, Any], path: Path, overrides: tuple[Override, ...]) -
             f"{n_free} parameters: identify.enabled needs at least {need}"
             + blame("postures.count", overrides),
         )
+    telemetry = _resolve_telemetry(spec.telemetry, base, inputs)
     acquire = spec.acquire
     if acquire.duration is None and acquire.samples is None:
         acquire = acquire.model_copy(update={"duration": 0.5})
@@ -503,6 +580,25 @@ def _resolve(doc: dict[str, Any], path: Path, overrides: tuple[Override, ...]) -
             "geometry": str(geo_path.resolve()),
             "postures": p.model_copy(update=updates),
             "acquire": acquire,
+            "telemetry": telemetry,
         }
     )
     return Campaign(path, resolved, rig, nominal, pfile, overrides, tuple(inputs), geo_path)
+
+
+def _resolve_telemetry(
+    spec: TelemetrySpec | None, base: Path, inputs: list[Path]
+) -> TelemetrySpec | None:
+    """`[telemetry.mqtt]` resolved: the port its TLS setting implies when none is given, the CA
+    file checked to be a regular file and made absolute (and counted among the inputs)."""
+    mqtt = spec.mqtt if spec is not None else None
+    if mqtt is None:
+        return spec
+    updates: dict[str, Any] = {}
+    if mqtt.port is None:
+        updates["port"] = 8883 if mqtt.tls else 1883
+    if mqtt.ca_file is not None:
+        ca = check_regular_input(base / mqtt.ca_file, "telemetry.mqtt.ca_file")
+        inputs.append(ca)
+        updates["ca_file"] = str(ca.resolve())
+    return spec.model_copy(update={"mqtt": mqtt.model_copy(update=updates)})

@@ -210,6 +210,27 @@ MUTATIONS: list[tuple[str, tuple[tuple[str, Any], ...]]] = [
     ("identify.fix-string", (("identify.fix", "l1"),)),
     ("identify.enabled-string", (("identify.enabled", "yes"),)),
     ("faults-unknown-key", (("faults.meltdown", "abort"),)),
+    ("telemetry.mqtt.qos=3", (("telemetry.mqtt.qos", 3),)),
+    ("telemetry.mqtt.qos-bool", (("telemetry.mqtt.qos", True),)),
+    ("telemetry.mqtt.port=0", (("telemetry.mqtt.port", 0),)),
+    ("telemetry.mqtt.port-string", (("telemetry.mqtt.port", "1883"),)),
+    ("telemetry.mqtt.host-empty", (("telemetry.mqtt.host", ""),)),
+    ("telemetry.mqtt.prefix-wildcard", (("telemetry.mqtt.prefix", "lab/#"),)),
+    ("telemetry.mqtt.prefix-empty-level", (("telemetry.mqtt.prefix", "lab//rig"),)),
+    ("telemetry.mqtt.ca_file-without-tls", (("telemetry.mqtt.ca_file", "ca.pem"),)),
+    (
+        "telemetry.mqtt.ca_file-missing",
+        (("telemetry.mqtt.tls", True), ("telemetry.mqtt.ca_file", "no.pem")),
+    ),
+    (
+        "telemetry.mqtt.password_env-not-a-name",
+        (("telemetry.mqtt.user", "daq"), ("telemetry.mqtt.password_env", "hunter2 !")),
+    ),
+    ("telemetry.mqtt.password_env-without-user", (("telemetry.mqtt.password_env", "PW"),)),
+    ("telemetry.mqtt.queue=0", (("telemetry.mqtt.queue", 0),)),
+    ("telemetry.mqtt.timeout-inf", (("telemetry.mqtt.timeout", math.inf),)),
+    ("telemetry.mqtt.unknown-key", (("telemetry.mqtt.passwd", "x"),)),
+    ("telemetry-not-a-table", (("telemetry", 5),)),
 ]
 
 # what the error line names where it is not the mutated key itself
@@ -225,6 +246,7 @@ MUTATION_SAYS = {
     "rig-is-directory": ("rig", "directory"),
     "rig-is-/dev/null": ("rig", "device node"),
     "rig-file-missing": ("no-rig.toml", "no such file"),
+    "telemetry.mqtt.ca_file-missing": ("no.pem", "telemetry.mqtt.ca_file", "no such file"),
 }
 
 
@@ -257,6 +279,8 @@ RUN_MUTATION_NAMES = (
     "identify.method-misspelled",
     "identify.fix-unknown-parameter",
     "unknown-top-table",
+    "telemetry.mqtt.qos=3",
+    "telemetry.mqtt.ca_file-missing",
 )
 
 RUN_MUTATIONS = [
@@ -661,9 +685,38 @@ MORE: list[tuple[str, Setup, tuple[str, ...]]] = [
         ),
         ("postures.adapt",),
     ),
+    (
+        "telemetry.mqtt.ca_file-FIFO",
+        also(
+            mutated(("telemetry.mqtt.tls", True), ("telemetry.mqtt.ca_file", "ca.pem")),
+            fifo("ca.pem"),
+        ),
+        ("ca.pem", "telemetry.mqtt.ca_file", "FIFO"),
+    ),
+    (
+        "telemetry.mqtt.ca_file-not-PEM",
+        also(
+            mutated(("telemetry.mqtt.tls", True), ("telemetry.mqtt.ca_file", "ca.pem")),
+            lambda d: (d / "ca.pem").write_text("not a certificate\n"),
+        ),
+        ("ca.pem", "telemetry.mqtt.ca_file", "PEM"),
+    ),
+    (
+        "telemetry.mqtt.password_env-unset",
+        mutated(
+            ("telemetry.mqtt.user", "daq"), ("telemetry.mqtt.password_env", "HEXDAQ_HOSTILE_UNSET")
+        ),
+        ("telemetry.mqtt.password_env", "HEXDAQ_HOSTILE_UNSET is not set"),
+    ),
 ]
 
-RUN_ONLY = ("campaign.output-newline", "campaign.output-/dev/null", "adaptive")
+RUN_ONLY = (
+    "campaign.output-newline",
+    "campaign.output-/dev/null",
+    "adaptive",
+    "telemetry.mqtt.ca_file-not-PEM",  # daq check does not read the CA, nor the environment
+    "telemetry.mqtt.password_env-unset",
+)
 
 MORE_CASES = [
     Case(name, cmd, "campaign TOML", (cmd, CAMP, *extra), setup=setup, says=says)

@@ -34,9 +34,9 @@ posture CSV, in that order in the table (`check` and `run` cases: `tests.test_ho
 | report    |    0 |    0 |   29 |    0 |   39 |    9 |    0 |    0 |    0 |    0 |    77 |
 | probe     |   16 |   52 |    0 |   21 |   13 |    8 |    1 |    1 |    0 |    0 |   112 |
 | sim serve |   16 |   50 |    0 |    0 |   42 |    3 |    0 |    5 |    0 |    0 |   116 |
-| check     |    0 |    0 |    0 |    0 |   22 |   20 |    0 |    0 |  101 |   22 |   165 |
-| run       |    0 |    0 |   15 |    0 |   31 |    9 |    0 |    0 |   46 |    5 |   106 |
-| total     |  220 |  102 |  240 |   21 |  278 |   91 |    8 |   39 |  147 |   27 |  1173 |
+| check     |    0 |    0 |    0 |    0 |   22 |   20 |    0 |    0 |  117 |   22 |   181 |
+| run       |    0 |    0 |   15 |    0 |   31 |    9 |    0 |    0 |   51 |    5 |   111 |
+| total     |  220 |  102 |  240 |   21 |  278 |   91 |    8 |   39 |  168 |   27 |  1194 |
 
 `python -m tests.test_hostile_kit` prints the table.
 """
