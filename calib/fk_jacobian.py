@@ -28,11 +28,16 @@ def computed_pose_derivatives(
     jinv = np.linalg.inv(pose_jacobian(g, poses, t))
     dlam = ik_parameter_jacobian(space, p, g, poses, t)  # (N, 6 chains, 9)
     n = poses.shape[0]
-    chains = -(jinv[:, :, :, None] * dlam[:, None, :, :]).reshape(n, 6, L0_INDEX)
     out = np.zeros((n, 6, int(free.sum())))
     chain_free = free[:L0_INDEX]
     k = int(chain_free.sum())
-    out[:, :, :k] = chains[:, :, chain_free] if k < L0_INDEX else chains
+    if k == L0_INDEX:  # every chain parameter free: write the products in place
+        view = out[:, :, :L0_INDEX]
+        view.shape = (n, 6, 6, dlam.shape[2])  # a view: raises rather than copy
+        np.multiply(jinv[:, :, :, None], -dlam[:, None, :, :], out=view)
+    else:
+        chains = -(jinv[:, :, :, None] * dlam[:, None, :, :]).reshape(n, 6, L0_INDEX)
+        out[:, :, :k] = chains[:, :, chain_free]
     return out, jinv
 
 

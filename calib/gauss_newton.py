@@ -29,6 +29,7 @@ from collections.abc import Callable
 
 import numpy as np
 import scipy.linalg
+import scipy.linalg.lapack
 
 MAX_SCALED_CONDITION = 1e6
 """Above this condition number of the column-scaled Jacobian a step is not trusted: fall back."""
@@ -66,25 +67,30 @@ def normal_equation_step(J: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.n
     """The least-squares step dx minimising |J dx + r| for a full-rank J (m, n), with the scaled
     gradient (J^T r / column norms) and the predicted reduction; raises RankDeficientError past
     MAX_SCALED_CONDITION."""
-    scale = np.linalg.norm(J, axis=0)
+    JtJ = J.T @ J
+    scale = np.sqrt(np.diagonal(JtJ))  # the column norms
     if not np.all(scale > 0):
         raise RankDeficientError("a parameter moves no residual")
-    Js = J / scale
-    A = Js.T @ Js
-    g = Js.T @ r
+    A = JtJ / scale[:, None] / scale[None, :]
+    g = (J.T @ r) / scale
     dx = scaled_normal_step(A, g, scale)
     return dx, g, -0.5 * float(g @ (dx * scale))
 
 
 def scaled_normal_step(A: np.ndarray, g: np.ndarray, scale: np.ndarray) -> np.ndarray:
     """dx = -(A^-1 g) / scale for the normal matrix A of a column-scaled Jacobian; raises
-    RankDeficientError when A's condition number exceeds MAX_SCALED_CONDITION squared."""
-    if not np.all(np.isfinite(A)) or np.linalg.cond(A) > MAX_SCALED_CONDITION**2:
-        raise RankDeficientError("the scaled Jacobian is too ill-conditioned for a step")
+    RankDeficientError when A is not positive definite or LAPACK's estimate of its condition
+    number (1-norm) exceeds MAX_SCALED_CONDITION squared."""
+    if not np.all(np.isfinite(A)):
+        raise RankDeficientError("the Jacobian is not finite")
     try:
         c = scipy.linalg.cho_factor(A, lower=False, check_finite=False)
     except np.linalg.LinAlgError as exc:
         raise RankDeficientError(str(exc)) from None
+    # LAPACK's estimate of the reciprocal 1-norm condition number from the Cholesky factor
+    rcond, info = scipy.linalg.lapack.dpocon(c[0], np.linalg.norm(A, 1), uplo="U")
+    if info != 0 or not rcond * MAX_SCALED_CONDITION**2 > 1.0:
+        raise RankDeficientError("the scaled Jacobian is too ill-conditioned for a step")
     return -scipy.linalg.cho_solve(c, g, check_finite=False) / scale
 
 
