@@ -1,13 +1,28 @@
-"""Benchmark of the identifier: time and peak memory by campaign size, against the obvious way.
+"""Benchmark of the identifier: time and peak memory by campaign size, against least_squares.
 
-Prints, for synthetic campaigns of the default rig with Table-I-like errors, the wall time and the
-peak memory (tracemalloc, which sees numpy's buffers) of `calib.identify` at 100, 1,000 and 10,000
-postures for both methods, and the same 100-posture problem solved the obvious way: the same
-weighted residuals, forward kinematics started from the commanded poses at every call, and
-least_squares' own 2-point finite-difference Jacobian (as Matlab's lsqnonlin does by default),
-with trust-region-reflective (lsqnonlin's algorithm) and with our dogbox solver.
+For synthetic campaigns of the default rig with Table-I-like errors (exactly N valid postures),
+prints for `calib.identify` at each size and method the best wall time and the best CPU time
+(time.process_time) of --repeat runs, the peak memory of one more run under tracemalloc (which
+sees numpy's buffers; timed runs are not traced), the iterations and the time per posture. Two
+baselines are measured exactly the same way (same repetitions, best of the same count, the same
+separate traced run for memory):
 
-Run: python benchmarks/identify.py [--sizes 100,1000,10000] [--ik-sizes 100,1000] [--repeat 3]
+- `least_squares dogbox`: the previous solver, scipy's least_squares (dogbox) with the analytic
+  Jacobian (IdentifyOptions(solver="dogbox")), at every fk size and the ik-residual sizes up to
+  --dogbox-ik-max (at 10,000 postures its sparse ik-residual solve takes about half a minute);
+- `2-point FD`: the same 100-posture weighted residuals solved the obvious way, forward
+  kinematics started from the commanded poses at every call and least_squares' own 2-point
+  finite-difference Jacobian (as Matlab's lsqnonlin does by default), with
+  trust-region-reflective (lsqnonlin's algorithm) and with dogbox.
+
+Then a table of the goals (issue 11): fk at 10,000 postures in <= 1 s; >= 100x faster than the
+faster 2-point FD baseline at 100 postures; ik-residual linear in postures (time per posture at
+the largest size at most 1.5 times that at 1,000); peak memory <= 500 MiB at 10,000. Wall time
+on a machine shared with other work is inflated by the wait for a core: the load average is
+printed, and CPU time is the figure to compare across runs.
+
+Run: python benchmarks/identify.py [--sizes 100,1000,10000] [--ik-sizes 100,1000,10000]
+     [--repeat 3] [--dogbox-ik-max 1000] [--json OUT.json]
 """
 
 from __future__ import annotations
@@ -18,8 +33,12 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse
+import dataclasses
+import json
 import time
 import tracemalloc
+from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -31,30 +50,47 @@ from calib import (
     forward_kinematics,
     hexaslide,
     identify,
+    pose_jacobian,
 )
-from calib.model import POSE4, computed_pose_jacobian, measured_pose4, pose_error_whitening
+from calib.model import POSE4, measured_pose4, pose_error_whitening
 from calib.rotation import wrap_angle
 from sim_devices import synthesize
 
-
-def measure(fn):
-    """(result, seconds, peak MiB) of one call."""
-    tracemalloc.start()
-    t0 = time.perf_counter()
-    out = fn()
-    dt = time.perf_counter() - t0
-    _, peak = tracemalloc.get_traced_memory()
-    tracemalloc.stop()
-    return out, dt, peak / 2**20
+GOAL_FK_10K_S = 1.0
+GOAL_FD_SPEEDUP = 100.0
+GOAL_LINEARITY = 1.5
+GOAL_PEAK_MIB = 500.0
 
 
-def best_time(fn, repeat: int) -> float:
-    times = []
+@dataclasses.dataclass
+class Timing:
+    """Best wall and CPU seconds of `repeat` untraced runs, peak MiB of one traced run."""
+
+    wall: float
+    cpu: float
+    peak_mib: float
+    result: object
+
+
+def timed(fns: dict[str, Callable[[], object]], repeat: int) -> dict[str, Timing]:
+    """Time each fn the one way every figure here is timed (see the module docstring), in turns
+    (one run of each per round) so that a figure and its baseline see the same machine load."""
+    walls: dict[str, list[float]] = {k: [] for k in fns}
+    cpus: dict[str, list[float]] = {k: [] for k in fns}
     for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
+        for k, fn in fns.items():
+            c0, t0 = time.process_time(), time.perf_counter()
+            fn()
+            walls[k].append(time.perf_counter() - t0)
+            cpus[k].append(time.process_time() - c0)
+    out = {}
+    for k, fn in fns.items():
+        tracemalloc.start()
+        result = fn()
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        out[k] = Timing(min(walls[k]), min(cpus[k]), peak / 2**20, result)
+    return out
 
 
 def obvious_way(nominal, m, solver: str):
@@ -62,7 +98,7 @@ def obvious_way(nominal, m, solver: str):
     space = ParameterSpace(nominal)
     p0 = space.to_vector(nominal)
     fk0 = forward_kinematics(nominal, m.joints, m.pose_cmd)
-    _, jinv = computed_pose_jacobian(space, p0, nominal, fk0.poses)
+    jinv = np.linalg.inv(pose_jacobian(nominal, fk0.poses))
     W = pose_error_whitening(nominal, m, jinv, SensorNoise())
     lo, hi = space.default_bounds(p0)
 
@@ -73,7 +109,7 @@ def obvious_way(nominal, m, solver: str):
         e[:, 3] = wrap_angle(e[:, 3])
         return np.einsum("nij,nj->ni", W, e).ravel()
 
-    sol = least_squares(
+    return least_squares(
         fun,
         p0,
         jac="2-point",
@@ -85,62 +121,172 @@ def obvious_way(nominal, m, solver: str):
         gtol=1e-10,
         max_nfev=200,
     )
-    return sol
+
+
+def campaign(nominal, n: int):
+    """Exactly n valid postures of a seeded synthetic campaign (about a fifth of the sampled
+    postures leave the LVDT range and are dropped)."""
+    camp = synthesize(nominal, int(n * 1.5) + 20, seed=n)
+    rows = np.flatnonzero(camp.valid)[:n]
+    if len(rows) < n:
+        raise SystemExit(f"synthetic campaign gave only {len(rows)} valid postures of {n}")
+    return camp.measurements.subset(rows)
+
+
+def row(label: str, n: int, t: Timing, iters: object, extra: str = "") -> None:
+    print(
+        f"{label:<34}{n:>9}{t.wall:>10.4f}{t.cpu:>10.4f}{t.peak_mib:>10.1f}{iters!s:>7}"
+        f"{1e6 * t.cpu / n:>12.1f}{extra}"
+    )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    ap.add_argument("--sizes", default="100,1000,10000")
+    ap.add_argument("--sizes", default="100,1000,10000", help="posture counts for the fk method")
     ap.add_argument(
-        "--ik-sizes",
-        default="100,1000",
-        help="sizes for the ik-residual method (10000 takes about half a minute)",
+        "--ik-sizes", default="100,1000,10000", help="posture counts for the ik-residual method"
     )
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=3, help="timed runs per figure (best is kept)")
+    ap.add_argument(
+        "--dogbox-ik-max",
+        type=int,
+        default=1000,
+        help="largest ik-residual size for the least_squares dogbox baseline",
+    )
+    ap.add_argument("--json", type=Path, help="also write the goals table to this JSON file")
     args = ap.parse_args()
     nominal = hexaslide()
-    sizes = [int(s) for s in args.sizes.split(",")]
+    sizes = [int(s) for s in args.sizes.split(",") if s]
     ik_sizes = [int(s) for s in args.ik_sizes.split(",") if s]
-    campaigns = {}
-    for n in sorted(set(sizes) | set(ik_sizes)):
-        camp = synthesize(nominal, int(n * 1.3), seed=n)  # about a fifth leave the LVDT range
-        campaigns[n] = camp.measurements.subset(np.flatnonzero(camp.valid)[:n])
-
+    campaigns = {n: campaign(nominal, n) for n in sorted(set(sizes) | set(ik_sizes))}
+    print(f"load average at start: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     print(
-        f"{'method':<34}{'postures':>9}{'time s':>10}{'peak MiB':>10}{'iters':>7}{'us/posture':>12}"
+        f"{'solver':<34}{'postures':>9}{'wall s':>10}{'CPU s':>10}{'peak MiB':>10}{'iters':>7}"
+        f"{'CPU us/post':>12}"
     )
-    fk_times = {}
+    ours: dict[tuple[str, int], Timing] = {}
+    dogbox: dict[tuple[str, int], Timing] = {}
     for method, method_sizes in (("fk", sizes), ("ik-residual", ik_sizes)):
         for n in method_sizes:
             m = campaigns[n]
-            opt = IdentifyOptions(method=method)
-            r, _, peak = measure(lambda m=m, opt=opt: identify(nominal, m, opt))
-            t = best_time(lambda m=m, opt=opt: identify(nominal, m, opt), args.repeat)
-            if method == "fk":
-                fk_times[n] = (t, r)
-            print(
-                f"{method:<34}{n:>9}{t:>10.4f}{peak:>10.1f}{r.n_iterations:>7}{1e6 * t / n:>12.1f}"
-            )
+            solvers = ["auto"]
+            if method == "fk" or n <= args.dogbox_ik_max:
+                solvers.append("dogbox")
+            opts = {k: IdentifyOptions(method=method, solver=k) for k in solvers}
+            fns = {k: lambda m=m, opt=opt: identify(nominal, m, opt) for k, opt in opts.items()}
+            times = timed(fns, args.repeat)
+            a = ours[method, n] = times["auto"]
+            r = a.result
+            fell = not r.message.startswith("Gauss-Newton")
+            fallback = f"   (fell back to least_squares: {r.message})" if fell else ""
+            row(f"{method}, ours", n, a, r.n_iterations, fallback)
+            if "dogbox" in times:
+                t = dogbox[method, n] = times["dogbox"]
+                rd = t.result
+                dz = np.max(np.abs(rd.p_identified - r.p_identified)[rd.free] / rd.std[rd.free])
+                extra = f"   {t.cpu / a.cpu:5.1f}x our CPU; max |dp|/std vs ours {dz:.1e}"
+                row(f"{method}, least_squares dogbox", n, t, rd.n_iterations, extra)
 
-    n0 = sizes[0]
-    m = campaigns[n0]
-    ours, ours_r = fk_times[n0]
-    for solver, label in (
-        ("trf", "2-point FD, trf (as lsqnonlin)"),
-        ("dogbox", "2-point FD, dogbox"),
-    ):
-        sol, t, peak = measure(lambda solver=solver: obvious_way(nominal, m, solver))
-        dz = np.max(np.abs(sol.x - ours_r.p_identified) / ours_r.std)
-        print(
-            f"{label:<34}{n0:>9}{t:>10.4f}{peak:>10.1f}{sol.njev:>7}{1e6 * t / n0:>12.1f}"
-            f"   {t / ours:6.1f}x slower; max |dp|/std vs ours {dz:.3f}"
+    goals = []
+
+    def goal(figure: str, value: float, unit: str, target: str, met: bool, **more) -> None:
+        goals.append({"figure": figure, "value": value, "unit": unit, "goal": target, "met": met})
+        goals[-1].update(more)
+
+    n0 = 100 if ("fk", 100) in ours else sizes[0]
+    m0 = campaigns[n0]
+    labels = {"trf": "2-point FD, trf (as lsqnonlin)", "dogbox": "2-point FD, dogbox"}
+    fns = {"ours": lambda: identify(nominal, m0)}
+    fns.update({k: lambda k=k: obvious_way(nominal, m0, k) for k in labels})
+    times = timed(fns, args.repeat)  # ours timed again, in turns with the baselines
+    base = times["ours"]
+    row("fk, ours (in turns with FD)", n0, base, base.result.n_iterations)
+    fd = {k: times[k] for k in labels}
+    for solver, label in labels.items():
+        t = fd[solver]
+        dz = np.max(np.abs(t.result.x - base.result.p_identified) / base.result.std)
+        row(
+            label,
+            n0,
+            t,
+            t.result.njev,
+            f"   {t.wall / base.wall:6.1f}x slower (wall), {t.cpu / base.cpu:6.1f}x (CPU); "
+            f"max |dp|/std vs ours {dz:.3f}",
         )
-    if len(sizes) > 1:
-        a, b = sizes[0], sizes[-1]
-        ratio = fk_times[b][0] / fk_times[a][0]
-        print(f"fk time ratio {b}/{a} postures: {ratio:.1f} (linear would be {b / a:.0f})")
+    print(f"load average at end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+
+    if ("fk", 10000) in ours:
+        t = ours["fk", 10000]
+        d = dogbox["fk", 10000]
+        goal(
+            "fk, 10,000 postures: wall s (best)",
+            t.wall,
+            "s",
+            f"<= {GOAL_FK_10K_S}",
+            t.wall <= GOAL_FK_10K_S,
+            baseline=d.wall,
+            ratio=d.wall / t.wall,
+        )
+        goal(
+            "fk, 10,000 postures: CPU s (best)",
+            t.cpu,
+            "s",
+            f"<= {GOAL_FK_10K_S}",
+            t.cpu <= GOAL_FK_10K_S,
+            baseline=d.cpu,
+            ratio=d.cpu / t.cpu,
+        )
+    for solver in labels:
+        for kind in ("wall", "cpu"):
+            b, o = getattr(fd[solver], kind), getattr(base, kind)
+            goal(
+                f"fk, {n0} postures: speed-up over 2-point FD, {solver} ({kind})",
+                b / o,
+                "x",
+                f">= {GOAL_FD_SPEEDUP:.0f}",
+                b / o >= GOAL_FD_SPEEDUP,
+                baseline=b,
+                ratio=b / o,
+            )
+    ik_big = max(ik_sizes) if ik_sizes else 0
+    if ("ik-residual", 1000) in ours and ik_big > 1000:
+        a, b = ours["ik-residual", 1000], ours["ik-residual", ik_big]
+        per = (b.cpu / ik_big) / (a.cpu / 1000)
+        goal(
+            f"ik-residual: CPU per posture at {ik_big} over at 1000",
+            per,
+            "",
+            f"<= {GOAL_LINEARITY} (1 = linear)",
+            per <= GOAL_LINEARITY,
+            seconds_1000=a.cpu,
+            seconds_big=b.cpu,
+            wall_1000=a.wall,
+            wall_big=b.wall,
+        )
+    for method in ("fk", "ik-residual"):
+        if (method, 10000) in ours:
+            t = ours[method, 10000]
+            goal(
+                f"{method}, 10,000 postures: peak memory",
+                t.peak_mib,
+                "MiB",
+                f"<= {GOAL_PEAK_MIB:.0f}",
+                t.peak_mib <= GOAL_PEAK_MIB,
+            )
+    print()
+    print(f"{'goal':<62}{'value':>12}  {'target':<22}{'baseline':>10}  met")
+    for g in goals:
+        base_s = f"{g['baseline']:.3f}" if "baseline" in g else ""
+        print(
+            f"{g['figure']:<62}{g['value']:>12.3f}  {g['goal']:<22}{base_s:>10}  "
+            f"{'met' if g['met'] else 'NOT met'}"
+        )
+    if args.json:
+        args.json.write_text(
+            json.dumps({"load_average": list(os.getloadavg()), "goals": goals}, indent=2) + "\n"
+        )
 
 
 if __name__ == "__main__":
