@@ -6,7 +6,9 @@ created). The run file is never an existing file (`--force` replaces it; `--resu
 one). SIGINT or SIGTERM stops the motion, closes the file at a posture boundary and exits 130; a
 fault whose policy aborts exits 3; in both cases the run can be resumed. After the last posture
 the identifier runs on the valid postures with the campaign's `[identify]` options; its results
-go under `/calibration/` all or nothing, and Table I is printed as by `daq identify`.
+go under `/calibration/` all or nothing, and Table I is printed as by `daq identify`. With
+`[telemetry.mqtt]` the run is published live on an MQTT broker (daq.telemetry): its state, each
+posture, fault and the final Table I; remote pause, resume and abort act at posture boundaries.
 """
 
 from __future__ import annotations
@@ -118,11 +120,13 @@ def _resumed(path: Path) -> tuple[Any, Any, Any]:
 
 def run(args: argparse.Namespace) -> int:
     from calib import InputError
+    from daq import telemetry
     from daq.boundary import Terminated
     from daq.campaign import load_campaign
     from daq.campaign_run import execute
     from daq.overrides import parse_override
     from daq.rig_runtime import run_loop
+    from daq.run_control import RunControl
     from daq.safe_write import Output, check_outputs
 
     if args.resume:
@@ -148,6 +152,8 @@ def run(args: argparse.Namespace) -> int:
     total = campaign.spec.postures.count if plan.stage == "first" else len(plan)
     display = _Display(total, quiet=args.quiet)
     stop_signal: list[int] = []
+    # [telemetry.mqtt]: refused here (exit 2) before anything is connected or written
+    tele = telemetry.for_campaign(campaign, out, total)
 
     async def main() -> Any:
         loop = asyncio.get_running_loop()
@@ -159,33 +165,61 @@ def run(args: argparse.Namespace) -> int:
         from daq import loop_lag
 
         lag = loop_lag.from_environment([*campaign.inputs, out])
+        control = RunControl()
+        if tele is not None:
+            await tele.open(control)
         try:
             return await execute(
-                campaign, plan, out, resume=bool(args.resume), rest=rest, on_progress=display
+                campaign,
+                plan,
+                out,
+                resume=bool(args.resume),
+                rest=rest,
+                on_progress=display,
+                observers=[tele.observer] if tele is not None else [],
+                control=control,
             )
+        except BaseException as exc:
+            if tele is not None:
+                tele.ended(exc)
+            raise
         finally:
+            if tele is not None:
+                await tele.suspend()
             if lag is not None:
                 lag.finish()
 
     try:
-        with display:
-            outcome = run_loop(campaign.rig, main())
-    except asyncio.CancelledError:
-        if stop_signal and stop_signal[0] == signal.SIGTERM:
-            raise Terminated() from None
-        raise KeyboardInterrupt() from None
-    p = outcome.progress
-    print(
-        f"{out}: {p.done} of {outcome.planned} postures, {p.valid} valid, {p.retried} retried"
-        + (f", faults {dict(p.faults)}" if p.faults else "")
-        + f"; {outcome.clock_s:.1f} s of rig time in {outcome.wall_s:.1f} s"
-    )
-    if campaign.spec.identify.enabled and not args.no_identify:
-        _identify(out, campaign, quiet=args.quiet)
+        try:
+            with display:
+                outcome = run_loop(campaign.rig, main())
+        except asyncio.CancelledError:
+            if stop_signal and stop_signal[0] == signal.SIGTERM:
+                raise Terminated() from None
+            raise KeyboardInterrupt() from None
+        p = outcome.progress
+        print(
+            f"{out}: {p.done} of {outcome.planned} postures, {p.valid} valid, {p.retried} retried"
+            + (f", faults {dict(p.faults)}" if p.faults else "")
+            + f"; {outcome.clock_s:.1f} s of rig time in {outcome.wall_s:.1f} s"
+        )
+        report, calibration = None, ""
+        if campaign.spec.identify.enabled and not args.no_identify:
+            report, calibration = _identify(out, campaign, quiet=args.quiet)
+    except BaseException as exc:
+        if tele is not None:
+            tele.ended(exc)
+            tele.finish()
+        raise
+    if tele is not None:
+        summary = report.summary() if report is not None else None
+        tele.finish(summary=summary, calibration=calibration)
     return 0
 
 
-def _identify(out: Path, campaign: Any, *, quiet: bool) -> None:
+def _identify(out: Path, campaign: Any, *, quiet: bool) -> tuple[Any, str]:
+    """Identify on the run's valid postures; prints Table I; returns the report and the name
+    of the calibration saved under /calibration/."""
     from calib import IdentificationError, IdentifyOptions, InputError
     from daq.console import make_console
     from daq.identification_report import run_identification
@@ -206,6 +240,7 @@ def _identify(out: Path, campaign: Any, *, quiet: bool) -> None:
     if not quiet:
         print_report(report, console, parameters=False)
     console.print(f"results saved in {out}:/calibration/{name}")
+    return report, name
 
 
 class _Display:
