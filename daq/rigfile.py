@@ -76,10 +76,15 @@ class RatesSpec(Strict):
 
 
 class NoiseSpec(Strict):
+    """Noise of the simulated rig (SI units): encoder jitter (m), the servos' settled control
+    error (sigma, m), LVDT noise (m), inclinometer output noise (V), and noise on the angle the
+    rotary encoder measures (rad, none by default)."""
+
     slider_jitter: NonNegativeFloat = 1.0e-6
-    servo_error: NonNegativeFloat = 15e-6
+    servo_error: Annotated[float, Field(ge=0.0, le=1e-3, allow_inf_nan=False)] = 15e-6
     lvdt_noise: NonNegativeFloat = 2e-6
     incl_noise_v: NonNegativeFloat = 100e-6
+    phi_noise: Annotated[float, Field(ge=0.0, le=0.1, allow_inf_nan=False)] = 0.0
 
 
 class FaultSpec(Strict):

@@ -67,40 +67,61 @@ def truth_text(rig: Any) -> str | None:
 # -- the simulated rig behind a rig file --------------------------------------------------------
 
 
+def _per_axis(value: Any, signals: dict[str, str], default: float) -> tuple[float, float]:
+    """A per-channel inclinometer setting (one value, or a table by channel name) for the ADC's
+    CH1 and CH2, by the signal each channel reads."""
+    if not isinstance(value, dict):
+        return (value, value)
+    by_signal = {sig: value.get(ch, default) for ch, sig in signals.items()}
+    return (by_signal.get("CH1", default), by_signal.get("CH2", default))
+
+
 def sim_config(rig: Any) -> Any:
-    """The simulator's configuration from a rig file's [sim] table."""
+    """The simulator's configuration from a rig file's [sim] table and the settings of its
+    drivers: the boards and sensors are built as the drivers expect them (counter widths and
+    scales, the inclinometer's S, bias and ADC channels, the LVDT's analog output and its ADC
+    channel), so that a changed setting changes the simulated device and its driver alike."""
     from sim_devices.faults import Fault
     from sim_devices.rig import Boards, Rates, SimConfig
     from sim_devices.sensors import SensorModel
+    from sim_devices.servo import ServoParams
 
     s = rig.spec.sim
     dev = {d.driver: d.settings for d in rig.spec.devices.values()}
-    enc, rot, inc = (
+    enc, rot, inc, lva = (
         dev.get("ds3002-encoder", {}),
         dev.get("ds3001-rotary", {}),
         dev.get("ds2002-inclinometer", {}),
+        dev.get("ds2002-lvdt-analog", {}),
     )
-    bias = inc.get("bias_v", 0.0)
-    bias_ab = (
-        (bias.get("alpha", 0.0), bias.get("beta", 0.0)) if isinstance(bias, dict) else (bias, bias)
-    )
+    b0, s0 = Boards(), SensorModel()
+    signals = inc.get("signals", {"alpha": "CH1", "beta": "CH2"})
     boards = Boards(
-        encoder_lines=enc.get("lines_per_rev", 625),
-        encoder_quadrature=enc.get("quadrature", 4),
-        lead_m=enc.get("lead_m", 0.010),
-        encoder_bits=enc.get("counter_bits", 32),
+        encoder_lines=enc.get("lines_per_rev", b0.encoder_lines),
+        encoder_quadrature=enc.get("quadrature", b0.encoder_quadrature),
+        lead_m=enc.get("lead_m", b0.lead_m),
+        encoder_bits=enc.get("counter_bits", b0.encoder_bits),
         encoder_start_counts=s.encoder_start_counts,
-        rotary_lines=rot.get("lines_per_rev", 32000),
-        rotary_quadrature=rot.get("quadrature", 4),
-        rotary_bits=rot.get("counter_bits", 24),
+        rotary_lines=rot.get("lines_per_rev", b0.rotary_lines),
+        rotary_quadrature=rot.get("quadrature", b0.rotary_quadrature),
+        rotary_bits=rot.get("counter_bits", b0.rotary_bits),
         rotary_start_counts=s.rotary_start_counts,
-        incl_bias_v=bias_ab,
+        incl_scale_v_per_g=_per_axis(
+            inc.get("scale_v_per_g", s0.incl_scale), signals, s0.incl_scale
+        ),
+        incl_bias_v=_per_axis(inc.get("bias_v", 0.0), signals, 0.0),
+        lvdt_analog_v_per_m=lva.get("volts_per_m", b0.lvdt_analog_v_per_m),
+        lvdt_adc_bits=lva.get("adc_bits", b0.lvdt_adc_bits),
+        lvdt_adc_range_v=lva.get("range_v", b0.lvdt_adc_range_v),
     )
     sensors = SensorModel(
         slider_jitter=s.noise.slider_jitter,
         servo_error=s.noise.servo_error,
         lvdt_noise=s.noise.lvdt_noise,
         incl_noise_v=s.noise.incl_noise_v,
+        adc_bits=inc.get("adc_bits", s0.adc_bits),
+        adc_range_v=inc.get("range_v", s0.adc_range_v),
+        phi_noise=s.noise.phi_noise,
     )
     faults = tuple(Fault(**f.model_dump()) for f in s.faults)
     return SimConfig(
@@ -108,6 +129,7 @@ def sim_config(rig: Any) -> Any:
         rates=Rates(**s.rates.model_dump()),
         boards=boards,
         sensors=sensors,
+        servo=ServoParams(control_error=s.noise.servo_error),
         faults=faults,
         u_joint_limit_deg=s.u_joint_limit_deg,
     )

@@ -8,8 +8,9 @@ stops.
   from vertical, the lower one from z'), one limit for both, a rig-file setting
   (`sim.u_joint_limit_deg`, default 25 deg: somewhat beyond the 20 deg that campaigns plan in).
 
-`beyond` tells which end stop a pose is past; `NEAR_LVDT` and `NEAR_TILT` say how close to them
-the rig follows the sliders exactly rather than to first order (see `sim_devices.rig`).
+`check` tells which end stop a pose is past, and whether it is near one: within `NEAR_LVDT` or
+`NEAR_TILT`, where the rig follows the sliders exactly rather than to first order (see
+`sim_devices.rig`).
 
 Not modelled: the S joints' cone limits, collisions between links, a hard stop at the strokes'
 ends (a target outside is refused instead).
@@ -27,8 +28,8 @@ from calib.workspace import link_tilts
 
 DEFAULT_U_JOINT_LIMIT_DEG = 25.0
 STROKE_EPS = 1e-7  # m: a target this far past a stroke's end is on it (the command's resolution)
-NEAR_LVDT = 1e-3  # m
-NEAR_TILT = math.radians(0.25)
+NEAR_LVDT = 1e-3  # m: some five pose periods of travel at full speed
+NEAR_TILT = math.radians(0.25)  # likewise, on the 0.52 m device link
 
 # the names of the device's limits, as `SimRig.overtravels` and its counts give them
 LVDT, UPPER_U, LOWER_U, ASSEMBLY = "lvdt", "upper_u_joint", "lower_u_joint", "assembly"
@@ -45,10 +46,6 @@ class DeviceLimits:
     def of(cls, truth: Geometry, u_joint_limit_deg: float) -> DeviceLimits:
         return cls(truth.lvdt_range, math.radians(u_joint_limit_deg))
 
-    def tightened(self, lvdt_by: float, tilt_by: float) -> DeviceLimits:
-        """These limits moved inwards (m, rad): where a pose counts as near them."""
-        return DeviceLimits(self.lvdt_range - lvdt_by, self.u_joint_tilt - tilt_by)
-
 
 def in_stroke(stroke: np.ndarray, target: float) -> bool:
     """Whether a slider target lies within its stroke [lo, hi] (NaN: no limit on that side)."""
@@ -56,18 +53,27 @@ def in_stroke(stroke: np.ndarray, target: float) -> bool:
     return not (target < lo - STROKE_EPS or target > hi + STROKE_EPS)
 
 
-def beyond(limits: DeviceLimits, pose: np.ndarray, lvdt_length: float) -> tuple[str, str] | None:
-    """The first end stop the device is past at `pose` (6,) with LVDT length `lvdt_length`:
-    (name, what it is in words), or None when it is inside all of them."""
+def check(
+    limits: DeviceLimits, pose: np.ndarray, lvdt_length: float
+) -> tuple[tuple[str, str] | None, bool]:
+    """Where the device is at `pose` (6,) with LVDT length `lvdt_length`: the first end stop it
+    is past, as (name, what it is in words), or None; and whether it is within NEAR_LVDT or
+    NEAR_TILT of one (the tilts are computed once, for both answers)."""
+    upper, lower = link_tilts(np.asarray(pose, dtype=float)[None])
+    tilts = ((UPPER_U, "upper", float(upper[0])), (LOWER_U, "lower", float(lower[0])))
+    near = abs(lvdt_length) > limits.lvdt_range - NEAR_LVDT or any(
+        t > limits.u_joint_tilt - NEAR_TILT for _, _, t in tilts
+    )
     if abs(lvdt_length) > limits.lvdt_range:
-        return LVDT, (
+        what = (
             f"LVDT at {lvdt_length * 1e3:+.3f} mm, end stops at +/-{limits.lvdt_range * 1e3:g} mm"
         )
-    upper, lower = link_tilts(np.asarray(pose, dtype=float)[None])
-    for name, which, tilt in ((UPPER_U, "upper", upper[0]), (LOWER_U, "lower", lower[0])):
+        return (LVDT, what), near
+    for name, which, tilt in tilts:
         if tilt > limits.u_joint_tilt:
-            return name, (
+            what = (
                 f"{which} U joint tilted {math.degrees(tilt):.2f} deg, limit "
                 f"{math.degrees(limits.u_joint_tilt):g} deg"
             )
-    return None
+            return (name, what), near
+    return None, near

@@ -18,6 +18,9 @@ fault) and is put back where it stood at the last pose update inside the limits 
 pose period of travel, 200 um at full speed), so the true pose never leaves them (near an end
 stop the pose follows the sliders exactly, not to first order, so that the stop is judged on
 the exact pose); each overtravel is logged once with the true pose and kept in `overtravels`.
+The ADC's channels have the settings of the drivers that read them: CH1, CH2 those of the
+inclinometer (`SensorModel`, per-axis scale and bias in `Boards`), CH3 those of the LVDT's
+analog output (`Boards`).
 
 Not simulated: CAN arbitration, bus load limits and error frames (a virtual or socketcand bus
 carries any rate), electrical noise on the wires, the boards' own clocks drifting.
@@ -45,7 +48,13 @@ from sim_devices import limits, servo
 from sim_devices.faults import Fault, FaultSet
 from sim_devices.pose_tracker import PoseTracker
 from sim_devices.pty_meter import PtyPort
-from sim_devices.sensors import SensorModel, inclinometer_code, lvdt_reading
+from sim_devices.sensors import (
+    G_INCLINOMETER,
+    SensorModel,
+    adc_code,
+    inclinometer_code,
+    lvdt_reading,
+)
 
 log = logging.getLogger(__name__)
 
@@ -84,7 +93,11 @@ class Rates:
 
 @dataclasses.dataclass(frozen=True)
 class Boards:
-    """Board settings: quadrature counters and the ADC (defaults from the rig's sensor table)."""
+    """Board settings: quadrature counters and the ADC (defaults from the rig's sensor table).
+
+    incl_scale_v_per_g and incl_bias_v: the inclinometer's two axes (CH1, CH2), in place of the
+    `SensorModel`'s single figures; lvdt_*: the LVDT meter's analog output on CH3 and the ADC
+    channel's resolution and input range."""
 
     encoder_lines: int = 625
     encoder_quadrature: int = 4
@@ -95,8 +108,11 @@ class Boards:
     rotary_quadrature: int = 4
     rotary_bits: int = 24
     rotary_start_counts: int = 0
+    incl_scale_v_per_g: tuple[float, float] = (G_INCLINOMETER, G_INCLINOMETER)
     incl_bias_v: tuple[float, float] = (0.0, 0.0)
     lvdt_analog_v_per_m: float = 5.0 / 0.0127  # the meter's analog out, +/-5 V over +/-12.7 mm
+    lvdt_adc_bits: int = 16
+    lvdt_adc_range_v: float = 5.0
 
     @property
     def metres_per_count(self) -> float:
@@ -151,7 +167,7 @@ class SimRig:
         self.axes = [servo.ServoState(target=float(x), ref=float(x)) for x in lam0]
         self.pose = home.copy()
         self.limits = limits.DeviceLimits.of(truth, config.u_joint_limit_deg)
-        self._near = self.limits.tightened(limits.NEAR_LVDT, limits.NEAR_TILT)
+        self._near = False  # whether the last pose was near an end stop
         self.overtravels: list[tuple[float, str, np.ndarray]] = []
         self.counts: collections.Counter[tuple[str, str]] = collections.Counter()
         self._ok_sliders = self.sliders()  # where the last pose inside the limits was
@@ -180,6 +196,7 @@ class SimRig:
         self._div = {name: r.divisor(getattr(r, f"{name}_hz")) for name in names}
         b = config.boards
         self._incl_bias = np.array(b.incl_bias_v, dtype=float)
+        self._incl_scale = np.array(b.incl_scale_v_per_g, dtype=float)
         self.meter: PtyPort | None = None
         self.meter_closed_at: float | None = None  # clock time
         self.meter_closed_t: float | None = None  # rig time
@@ -188,7 +205,7 @@ class SimRig:
         # a stepped clock waits for the line to reach the reader before time moves on
         self._expect_io = getattr(clock, "expect_io", None)
         self._update_pose()  # the true pose before the first frame
-        start = limits.beyond(self.limits, self.pose, self._readings[0])
+        start, self._near = limits.check(self.limits, self.pose, self._readings[0])
         if start is not None:
             log.warning("the true rig starts past an end stop: %s", start[1])
         self._start = clock.now()
@@ -251,13 +268,15 @@ class SimRig:
         """The true pose at the sliders, unless that is past a limit (an overtravel)."""
         lam = self.sliders()
         moving = any(a.ref_vel != 0.0 or a.ref != a.target for a in self.axes)
-        if moving and limits.beyond(self._near, self.pose, self._readings[0]) is not None:
-            moving = False  # near an end stop: follow the sliders exactly, to stop on it
-        if not self._tracker.update(lam, moving):
+        # near an end stop the pose follows the sliders exactly (a solve whenever they have moved
+        # 10 um), so that a stop is judged on the exact pose
+        if not self._tracker.update(lam, moving and not self._near):
             self._overtravel(limits.ASSEMBLY, "the true robot cannot assemble at these sliders")
             return
         if not np.array_equal(lam, self._ok_sliders):  # the rig moved: is it past a stop?
-            hit = limits.beyond(self.limits, self._tracker.pose, self._tracker.readings[0])
+            hit, self._near = limits.check(
+                self.limits, self._tracker.pose, self._tracker.readings[0]
+            )
             if hit is not None:
                 self._overtravel(*hit)
                 return
@@ -360,8 +379,10 @@ class SimRig:
             self._frame(spec, {"COUNT": raw, "FAULT": 0}, f"enc{i}", "encoder", out)
 
     def _rotary_frame(self, out: list[can.Message]) -> None:
-        b = self.cfg.boards
+        b, s = self.cfg.boards, self.cfg.sensors
         phi = self.pose[5] + self._extra("rotary", 0)
+        if s.phi_noise:  # drawn only when asked for: the other draws stay as they were
+            phi += float(self.rng.normal(0.0, s.phi_noise))
         count = round(phi / b.rad_per_count) + b.rotary_start_counts
         raw = self._raw("rotary", 0, count % (1 << b.rotary_bits))
         self._frame(self._rot, {"COUNT": raw, "FAULT": 0}, "rot", "rotary", out)
@@ -373,14 +394,14 @@ class SimRig:
         b, s = self.cfg.boards, self.cfg.sensors
         L, alpha, beta = self._readings
         angles = np.array([alpha + self._extra("adc", 0), beta + self._extra("adc", 1)])
-        codes = inclinometer_code(angles, s, self.rng, bias=self._incl_bias)
+        codes = inclinometer_code(angles, s, self.rng, bias=self._incl_bias, scale=self._incl_scale)
         half = 1 << (s.adc_bits - 1)
         length = L + self.rng.normal(0.0, s.lvdt_noise) + self._extra("adc", 2)
-        analog = round(length * b.lvdt_analog_v_per_m / s.adc_lsb)
+        analog = adc_code(length * b.lvdt_analog_v_per_m, b.lvdt_adc_bits, b.lvdt_adc_range_v)
         raw = [
             self._raw("adc", 0, int(codes[0])),
             self._raw("adc", 1, int(codes[1])),
-            self._raw("adc", 2, min(max(analog, -half), half - 1)),
+            self._raw("adc", 2, analog),
         ]
         over = int(any(not -half < c < half - 1 for c in raw[:2]))  # the inclinometer's
         sig = {"CH1": raw[0], "CH2": raw[1], "CH3": raw[2], "FAULT": 0, "OVERRANGE": over}

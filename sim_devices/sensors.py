@@ -3,8 +3,10 @@
 Each model is a pure function of the true value, a random generator and its settings, with the
 resolutions of the rig's sensor table: slider encoders at 4 um a count, a servo inclinometer whose
 output is S sin(angle) + bias sampled by a 16-bit ADC over +/-5 V, a rotary encoder of 128000
-counts a revolution, an LVDT panel meter showing 5 um digits. `decode_*` are the ideal inverse
-conversions used by synthetic campaigns, which have no drivers in between.
+counts a revolution (with `phi_noise`, rad, on the angle it measures before whole counts; 0 by
+default: the encoder's own noise is below its 10 arcsec count), an LVDT panel meter showing 5 um
+digits. `adc_bits` and `adc_range_v` are those of the inclinometer's ADC channels. `decode_*` are
+the ideal inverse conversions used by synthetic campaigns, which have no drivers in between.
 
 Not modelled here: counter wrap-around, frame timing, the ADC's integral non-linearity.
 """
@@ -34,7 +36,7 @@ class SensorModel:
     adc_bits: int = 16
     adc_range_v: float = 5.0
     rotary_counts: int = 128000
-    rotary_noise: float = 0.0
+    phi_noise: float = 0.0
 
     @property
     def adc_lsb(self) -> float:
@@ -60,21 +62,31 @@ def lvdt_reading(length: np.ndarray, s: SensorModel, rng: np.random.Generator) -
     return quantize(length + rng.normal(0.0, s.lvdt_noise, np.shape(length)), s.lvdt_digit)
 
 
+def adc_code(volts: np.ndarray | float, bits: int, range_v: float) -> np.ndarray | int:
+    """Two's-complement code of an ADC of `bits` bits over +/-range_v: quantized, clipped at
+    either end (an int for a number, an int64 array for an array)."""
+    half = 1 << (bits - 1)
+    lsb = 2.0 * range_v / (1 << bits)
+    if isinstance(volts, int | float):
+        return min(max(round(volts / lsb), -half), half - 1)
+    return np.clip(np.round(np.asarray(volts) / lsb), -half, half - 1).astype(np.int64)
+
+
 def inclinometer_code(
     angle: np.ndarray,
     s: SensorModel,
     rng: np.random.Generator,
     bias: np.ndarray | float | None = None,
+    scale: np.ndarray | float | None = None,
 ) -> np.ndarray:
     """ADC code of an inclination: S sin(angle) + bias + noise, clipped and quantized; `bias`
-    (V, one per angle) overrides the model's."""
+    (V) and `scale` (S, V/g), one per angle, override the model's."""
     volts = (
-        s.incl_scale * np.sin(angle)
+        (s.incl_scale if scale is None else scale) * np.sin(angle)
         + (s.incl_bias if bias is None else bias)
         + rng.normal(0.0, s.incl_noise_v, np.shape(angle))
     )
-    half = 2 ** (s.adc_bits - 1)
-    return np.clip(np.round(volts / s.adc_lsb), -half, half - 1).astype(np.int64)
+    return np.asarray(adc_code(volts, s.adc_bits, s.adc_range_v), dtype=np.int64)
 
 
 def decode_inclinometer(code: np.ndarray, s: SensorModel) -> np.ndarray:
@@ -86,7 +98,7 @@ def decode_inclinometer(code: np.ndarray, s: SensorModel) -> np.ndarray:
 
 def rotary_count(angle: np.ndarray, s: SensorModel, rng: np.random.Generator) -> np.ndarray:
     """Whole counts of the rotary encoder for an angle (no wrap: see the counter models)."""
-    noisy = angle + rng.normal(0.0, s.rotary_noise, np.shape(angle)) if s.rotary_noise else angle
+    noisy = angle + rng.normal(0.0, s.phi_noise, np.shape(angle)) if s.phi_noise else angle
     return np.round(np.asarray(noisy) * s.rotary_counts / (2.0 * math.pi)).astype(np.int64)
 
 

@@ -469,6 +469,8 @@ RIG_MUTATIONS: list[tuple[str, dict[str, Any], tuple[str, ...], str | None]] = [
     ("tick_hz=0", {"sim__rates__tick_hz": 0}, ("tick_hz",), None),
     ("encoder_hz=3", {"sim__rates__encoder_hz": 3.0}, ("encoder_hz",), None),
     ("lvdt_noise=-1", {"sim__noise__lvdt_noise": -1.0}, ("lvdt_noise",), None),
+    ("phi_noise=-1", {"sim__noise__phi_noise": -1.0}, ("phi_noise",), None),
+    ("servo_error=1", {"sim__noise__servo_error": 1.0}, ("servo_error",), None),
     ("u_joint_limit_deg=0", {"sim__u_joint_limit_deg": 0.0}, ("u_joint_limit_deg",), None),
     (
         "fault-negative-duration",

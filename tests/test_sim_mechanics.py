@@ -1,14 +1,18 @@
 """The mechanics of the simulated rig: servo in-position, slider strokes, the measurement device's
-end stops.
+end stops, and rig-file settings that configure the simulated boards and sensors.
 
 Servo dynamics are tested through the pure functions (`servo.retarget`, `servo.step`); the rig
-through `SimRig.on_frame` and `SimRig.advance` (commands in, frames out, no bus).
+through `SimRig.on_frame` and `SimRig.advance` (commands in, frames out, no bus); the settings
+through `daq.rig_runtime.connect` on the stepped clock, with the real drivers built from the
+rig file reading the in-process simulator.
 """
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import math
+import tomllib
 
 import can
 import numpy as np
@@ -16,10 +20,15 @@ import pytest
 
 from calib import hexaslide, inverse_kinematics
 from calib.workspace import link_tilts
+from daq.rig_runtime import connect
+from daq.rigfile import rig_from_dict
+from daq.simulated import sim_config
 from drivers.clock import ScaledClock
 from drivers.dbc import load_database
+from drivers.stepped import SteppedLoop
 from sim_devices import ErrorModel, limits, servo, true_geometry
 from sim_devices.rig import Rates, SimConfig, SimRig
+from tests.conftest import ROOT
 
 # -- servo in position (pure functions) ---------------------------------------------------------
 
@@ -99,7 +108,7 @@ def test_in_position_waits_until_the_transient_has_stayed_inside_for_the_dwell()
 
 def test_the_settled_control_error_is_the_configured_sigma_clipped_at_its_bound() -> None:
     """20000 draws: none beyond error_bound sigmas, a standard deviation within 3 % of sigma
-    (the clip at 3 sigma takes 1.5 % off it), and a new target restarts the dwell."""
+    (the clip at 3 sigma takes 0.25 % off it), and a new target restarts the dwell."""
     p = servo.ServoParams(control_error=20e-6)
     rng = np.random.default_rng(3)
     st = servo.ServoState(target=0.1, ref=0.1, settled=1.0)
@@ -271,3 +280,142 @@ def test_random_slider_targets_never_make_the_true_pose_nonsense() -> None:
     assert sum(v for (what, _), v in rig.counts.items() if what == "overtravel") == len(
         rig.overtravels
     )
+
+
+# -- rig-file settings reach the simulator -------------------------------------------------------
+
+EXAMPLES = ROOT / "examples"
+
+
+def _rig_file(settings: dict | None = None, noise: dict | None = None):
+    """examples/rig.toml on the stepped clock, with device settings and [sim.noise] changed."""
+    doc = tomllib.loads((EXAMPLES / "rig.toml").read_text())
+    doc["sim"]["speed"] = "max"
+    for device, changes in (settings or {}).items():
+        doc["devices"][device]["settings"].update(changes)
+    doc["sim"]["noise"].update(noise or {})
+    return rig_from_dict(doc, EXAMPLES / "rig.toml", EXAMPLES)
+
+
+def _run(rig, main):
+    async def go():
+        conn = await connect(rig)
+        try:
+            return await main(conn)
+        finally:
+            await conn.close()
+
+    with asyncio.Runner(loop_factory=SteppedLoop) as runner:
+        return runner.run(go())
+
+
+async def _at_rest(conn) -> tuple[dict, tuple[float, float, float]]:
+    """After 0.5 s at home: the latest reading of every channel, and the true (L, alpha, beta)."""
+    await conn.clock.sleep(0.5)
+    out = {(n, ch): d.latest(ch) for n, d in conn.drivers.items() for ch in d.channels}
+    return out, conn.sim.rig._readings
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        {"scale_v_per_g": 8.0},
+        {"scale_v_per_g": {"alpha": 9.0, "beta": 11.0}},
+        {"range_v": 10.0},
+        # 12 bits: the noise no longer moves the code, which would read as a stuck channel
+        {"adc_bits": 12, "stuck_samples": 0},
+    ],
+    ids=["scale", "scale-per-axis", "range_v", "adc_bits"],
+)
+def test_inclinometer_settings_configure_the_simulated_sensor_and_adc(change) -> None:
+    """A changed inclinometer setting: the raw code is S sin(angle) over the ADC step of the new
+    settings, and the driver's angles stay true to within half a step and 4 sigma of the noise,
+    at home, where both angles exceed 10 mrad."""
+    rig = _rig_file({"inclinometer": change})
+    got, (_, alpha, beta) = _run(rig, _at_rest)
+    s = rig.spec.devices["inclinometer"].settings
+    bits, range_v = s.get("adc_bits", 16), s.get("range_v", 5.0)
+    lsb = 2 * range_v / 2**bits
+    scale = s["scale_v_per_g"]
+    for ch, truth in (("alpha", alpha), ("beta", beta)):
+        assert abs(truth) > 0.01
+        sv = scale[ch] if isinstance(scale, dict) else scale
+        r = got[("inclinometer", ch)]
+        assert r.valid and abs(r.raw - sv * math.sin(truth) / lsb) <= 0.5 + 4 * 100e-6 / lsb
+        tol = (0.5 * lsb + 4 * 100e-6) / (sv * math.cos(truth))
+        assert abs(r.value - truth) <= tol, (ch, r.value, truth, tol)
+
+
+@pytest.mark.parametrize(
+    "change",
+    [{"volts_per_m": 200.0}, {"range_v": 10.0}, {"adc_bits": 12}],
+    ids=["volts_per_m", "range_v", "adc_bits"],
+)
+def test_lvdt_analog_settings_configure_the_simulated_meter_output(change) -> None:
+    """A changed setting of the LVDT's analog output: CH3's code is L volts_per_m over the ADC
+    step of the new settings, and the driver's length stays true to within half a step and 4
+    sigma of the LVDT's noise, at home, where L exceeds 1 mm."""
+    rig = _rig_file({"lvdt_analog": change})
+    got, (length, _, _) = _run(rig, _at_rest)
+    s = rig.spec.devices["lvdt_analog"].settings
+    bits, range_v = s.get("adc_bits", 16), s.get("range_v", 5.0)
+    lsb = 2 * range_v / 2**bits
+    vpm = s["volts_per_m"]
+    assert abs(length) > 1e-3
+    r = got[("lvdt_analog", "lvdt_analog")]
+    assert r.valid and abs(r.raw - length * vpm / lsb) <= 0.5 + 4 * 2e-6 * vpm / lsb
+    assert abs(r.value - length) <= 0.5 * lsb / vpm + 4 * 2e-6
+
+
+@pytest.mark.parametrize("sigma", [0.0, 200e-6])
+def test_servo_error_reaches_the_servo_control_error(sigma) -> None:
+    """[sim.noise] servo_error is the servos' control error: after a move of 2 mm on every axis
+    and 2 s at rest, the axes' reported positions are within 1 um of their targets with 0, and
+    spread by more than 30 um (but within the clip at 3 sigma plus the window) with 200 um."""
+    rig = _rig_file(noise={"servo_error": sigma})
+    assert sim_config(rig).servo.control_error == sigma
+
+    async def main(conn):
+        servo = conn.drivers["servo"]
+        await conn.clock.sleep(0.3)
+        targets = [servo.latest(ch).value + 0.002 for ch in servo.channels]
+        servo.command(targets)
+        await conn.clock.sleep(2.0)
+        assert servo.in_position()
+        return np.array([servo.latest(ch).value for ch in servo.channels]) - targets
+
+    off = np.abs(_run(rig, main))
+    if sigma == 0.0:
+        assert off.max() < 1e-6
+    else:
+        assert 30e-6 < off.max() <= 3 * sigma + 10e-6
+
+
+def test_phi_noise_reaches_the_rotary_encoder() -> None:
+    """[sim.noise] phi_noise = 1 mrad: the rotary readings at rest scatter with a standard
+    deviation within 15 % of 1 mrad (at least 450 samples); by default they scatter by less than
+    one count (49 urad)."""
+
+    async def spread(conn) -> float:
+        rotary = conn.drivers["rotary"]
+        q = rotary.subscribe()
+        await conn.clock.sleep(0.6)
+        values = []
+        while not q.empty():
+            r = q.get_nowait()
+            if r.valid and r.t_clock > 0.1:
+                values.append(r.value)
+        assert len(values) >= 450
+        return float(np.std(values))
+
+    assert _run(_rig_file(noise={"phi_noise": 1e-3}), spread) == pytest.approx(1e-3, rel=0.15)
+    assert _run(_rig_file(), spread) < 2 * math.pi / 128000
+
+
+def test_default_settings_give_the_default_simulator() -> None:
+    """examples/rig.toml's settings are the simulator's defaults: the same boards, sensors and
+    servo parameters as SimConfig() (apart from the rig file's own seed and rates)."""
+    cfg = sim_config(_rig_file())
+    d = SimConfig()
+    assert (cfg.boards, cfg.sensors, cfg.servo) == (d.boards, d.sensors, d.servo)
+    assert cfg.u_joint_limit_deg == limits.DEFAULT_U_JOINT_LIMIT_DEG
