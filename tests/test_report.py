@@ -356,7 +356,7 @@ def loaded(driver: Any, url: str) -> tuple[dict[str, tuple[bool, int, int]], lis
         "return [document.readyState, Array.from(document.images).map("
         "i => [i.getAttribute('src'), i.complete, i.naturalWidth, i.naturalHeight])]"
     )
-    assert ready == "complete"
+    assert ready == "complete", (url, ready)
     return {src: (c, w, h) for src, c, w, h in images}, driver.get_log("browser")
 
 
@@ -370,9 +370,11 @@ def test_the_page_loads_in_headless_chromium(campaign_report: Path, tmp_path: Pa
     with served(tmp_path) as url, chromium() as driver:
         images, log = loaded(driver, url + "good/index.html")
         broken, broken_log = loaded(driver, url + "broken/index.html")
-    assert sorted(images) == sorted(FIGURES)
+    assert sorted(images) == sorted(FIGURES), images
     for src, (complete, width, height) in images.items():
         assert complete and width > 0 and height > 0, src
     assert [e for e in log if e.get("level") == "SEVERE"] == [], log
-    assert broken["cost.png"][1] == 0 and broken["shell.png"][1] > 0
-    assert any(e.get("level") == "SEVERE" and "cost.png" in e["message"] for e in broken_log)
+    assert broken["cost.png"][1] == 0 and broken["shell.png"][1] > 0, broken
+    assert any(
+        e.get("level") == "SEVERE" and "cost.png" in e.get("message", "") for e in broken_log
+    ), broken_log
