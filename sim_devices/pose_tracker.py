@@ -7,8 +7,10 @@ was most of a simulated second's CPU. `PoseTracker` solves them exactly at a ref
 follows the sliders to first order from there (the pose Jacobian and the device's Jacobian at
 the reference), solving again when the sliders leave a span around the reference:
 
-- while any axis's reference moves: SPAN (3 mm), a second-order error of about 7 um on a link
-  of 0.69 m (the robot is moving; nothing is measured, and the live guard's margins are in mm);
+- while any axis's reference moves: SPAN (3 mm of any slider); the second-order error was
+  measured at up to about 0.2 mm (in slider terms) on large random moves (the robot is moving,
+  nothing is measured; near the device's end stops the rig solves exactly every time, see
+  `sim_devices.limits`);
 - once the references have stopped (settling, acquiring): FINE (10 um), an error below 1 nm;
 - when the sliders stop changing altogether: exact (one more solve).
 
