@@ -7,7 +7,7 @@ residuals). It stops with tests like those of scipy's `least_squares`: the decre
 model predicts for the next step, or the decrease of the last step, is less than ftol of the cost;
 or the step is shorter than xtol (xtol + |x|); or the gradient's scaled max-norm is below gtol.
 When the prediction stops it, the last iterate is returned without that last (tiny) step, so the
-solution is a point where the Jacobian was formed (the caller's statistics reuse it).
+solution is a point where the Jacobian was formed (the fk problem's statistics reuse it).
 
 What it does not do: it handles no active bound, no robust loss and no rank deficiency. When a
 step would leave the box [lower, upper], when the step solver reports a (numerically)
@@ -18,8 +18,8 @@ path is only a faster route to it.
 
 `normal_equation_step` is the dense step: the normal equations of the column-scaled Jacobian
 by Cholesky (the scaled condition number must stay below 1e6 so that squaring it loses no more
-than about half the digits of the step; the fixed point r^T J = 0 itself is formed exactly, so
-the rounding slows convergence by a little and does not move the optimum).
+than about half the digits of the step; the fixed point J^T r = 0 is formed to rounding, so the
+step's error slows convergence by a little and does not move the optimum).
 """
 
 from __future__ import annotations
