@@ -493,6 +493,8 @@ class CampaignRuntime:
         retreated = False
         while True:
             t_start = self.clock.now()
+            if attempt > 0:  # what happened up to here was judged with the failed attempt
+                self._judged_until = t_start
             kinds: list[str] = []
             stopped = None
             if attempt == 0 or retreated:

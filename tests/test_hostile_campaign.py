@@ -679,11 +679,11 @@ MORE: list[tuple[str, Setup, tuple[str, ...]]] = [
     ("campaign.output-newline", mutated(("campaign.output", "a\nb.h5")), ("--out",)),
     ("campaign.output-/dev/null", mutated(("campaign.output", "/dev/null")), ("--out",)),
     (
-        "adaptive",
+        "adaptive-no-second-stage",
         mutated(
-            ("postures.adapt.enabled", True), ("postures.adapt.count", 15), ("postures.count", 30)
+            ("postures.adapt.enabled", True), ("postures.adapt.count", 30), ("postures.count", 30)
         ),
-        ("postures.adapt",),
+        ("postures.adapt.count", "leaves no posture for the second stage"),
     ),
     (
         "telemetry.mqtt.ca_file-FIFO",
@@ -713,7 +713,7 @@ MORE: list[tuple[str, Setup, tuple[str, ...]]] = [
 RUN_ONLY = (
     "campaign.output-newline",
     "campaign.output-/dev/null",
-    "adaptive",
+    "adaptive-no-second-stage",
     "telemetry.mqtt.ca_file-not-PEM",  # daq check does not read the CA, nor the environment
     "telemetry.mqtt.password_env-unset",
 )
