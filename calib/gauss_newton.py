@@ -135,10 +135,11 @@ def gauss_newton(
         if np.any(x + dx < lower) or np.any(x + dx > upper):
             return give_up("a Gauss-Newton step reaches a bound")
         if predicted < ftol * cost:
-            # converged: the linear model's decrease is below ftol of the cost, at or below the
-            # cost's own resolution (forward kinematics solves to a tolerance, so the cost is
-            # known to about 1e-11 of itself and cannot rank points this close); x is returned
-            # as is, where its Jacobian was formed
+            # converged: the linear model's decrease is below ftol of the cost, about the cost's
+            # own resolution (forward kinematics solves to a tolerance, so the fk cost is known
+            # to only 1e-11 to 1e-9 of itself: two solutions 1e-5 standard deviations apart
+            # were seen to differ by 5e-10 in cost); x is returned as is, where its Jacobian
+            # was formed
             message = "Gauss-Newton: `ftol` termination condition is satisfied."
             return GaussNewtonResult(x, r, True, 2, message, nfev, njev, None)
         alpha = 1.0
