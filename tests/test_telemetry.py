@@ -250,6 +250,42 @@ def assert_no_password(run: Run) -> None:
     assert 'password_env = "HEXDAQ_TEST_MQTT_PASSWORD"' in campaign
 
 
+def test_the_outbox_drops_the_oldest_and_never_the_state() -> None:
+    """A full queue drops its oldest message (not the one on its way) and counts it; retained
+    messages are kept apart, the latest of a topic only, due again after a connection; a
+    deletion (empty retained) is sent once; messages leave in the order they were put."""
+    from daq.telemetry.link import parse_command
+    from daq.telemetry.outbox import Outbox
+
+    box = Outbox(2)
+    box.put("s", b"running", retain=True)
+    for i in range(4):
+        box.put("p", str(i).encode())
+    box.put("r", b"", retain=True)
+    assert (box.dropped, box.take_dropped(), box.take_dropped()) == (2, 2, 0)
+    sent = []
+    while (m := box.next()) is not None:
+        sent.append(m.payload)
+        box.sent(m)
+    assert sent == [b"running", b"2", b"3", b""]
+    box.connected()  # the state is due again, the deletion is not
+    m = box.next()
+    assert m is not None and m.payload == b"running"
+    box.sent(m)
+    assert box.next() is None
+    box.put("p", b"4")
+    box.put("p", b"5")
+    box.inflight = box._queue[0]
+    box.put("p", b"6")  # full: "5" goes, not "4" on its way
+    assert [m.payload for m in box._queue] == [b"4", b"6"] and box.dropped == 3
+    assert [parse_command(p) for p in (b"pause", b' {"command": "Resume"}', b"ABORT\n")] == [
+        "pause",
+        "resume",
+        "abort",
+    ]
+    assert [parse_command(p) for p in (b"reboot", b"\xff", b"[1]", b'{"command": 1}')] == [None] * 4
+
+
 @needs_broker
 async def test_a_run_publishes_state_postures_progress_faults_and_table_i(
     tmp_path: Path, brokers: Any

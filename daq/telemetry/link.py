@@ -33,7 +33,6 @@ from collections.abc import Callable
 from typing import Any
 
 import aiomqtt
-from aiomqtt.exceptions import MqttConnectError
 
 from daq.telemetry import walltime
 from daq.telemetry.config import MqttSettings
@@ -54,8 +53,8 @@ class MqttLink:
 
     `will`: (topic, payload) the broker publishes, retained, should the connection drop without a
     goodbye. `on_command(word)`: called in the loop for each accepted remote command.
-    `persist = False`: a connection refused by the broker (credentials, authorisation) ends the
-    task instead of being retried (the last flush of a run that is over).
+    `persist = False`: a failed connection attempt or a lost connection ends the task instead of
+    being retried (the last flush of a run that is over: one attempt).
     """
 
     def __init__(
@@ -88,16 +87,22 @@ class MqttLink:
         if self._wake is not None:
             self._wake.set()
 
-    async def stop(self, flush_s: float) -> None:
-        """Let the outbox empty for at most `flush_s` s of real time (while the task connects or
-        publishes), then disconnect and end the task; what is left stays in the outbox. The
-        stepped loop is held to real time meanwhile (the rig is gone, nothing else runs)."""
+    async def stop(self, flush_s: float, *, connect: bool = False) -> None:
+        """Let the outbox empty for at most `flush_s` s of real time while connected (or, with
+        `connect`, while the task tries to connect too), then disconnect and end the task; what
+        is left stays in the outbox. The stepped loop is held to real time meanwhile (the rig is
+        gone, nothing else runs)."""
         task = self._task
         if task is None:
             return
         with holding(asyncio.get_running_loop()):
             deadline = time.monotonic() + flush_s
-            while len(self.outbox) and not task.done() and time.monotonic() < deadline:
+            while (
+                len(self.outbox)
+                and not task.done()
+                and (connect or self.connected)
+                and time.monotonic() < deadline
+            ):
                 await asyncio.sleep(0.01)
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):  # told by _ended
@@ -119,9 +124,8 @@ class MqttLink:
             except Exception as exc:
                 if client is not None:
                     _release(client)
-                refused = isinstance(exc, MqttConnectError)
                 self._trouble("cannot connect to", exc)
-                if refused and not self.persist:
+                if not self.persist:
                     return
                 await walltime.sleep(backoff)
                 backoff = min(2 * backoff, BACKOFF_MAX)
@@ -135,6 +139,8 @@ class MqttLink:
             finally:
                 self.connected = False
                 await _close(client)
+            if not self.persist:
+                return
             await walltime.sleep(backoff)
 
     def _client(self) -> aiomqtt.Client:
@@ -174,12 +180,12 @@ class MqttLink:
             log.debug("telemetry: %s the MQTT broker at %s: %s", what, self.s.where, why)
             return
         self._warned = True
-        log.warning(
-            "telemetry: %s the MQTT broker at %s: %s; the run goes on, retrying in the background",
-            what,
-            self.s.where,
-            why,
+        then = (
+            "the run goes on, retrying in the background"
+            if self.persist
+            else "the last messages are not published"
         )
+        log.warning("telemetry: %s the MQTT broker at %s: %s; %s", what, self.s.where, why, then)
 
     async def _session(self, client: aiomqtt.Client) -> None:
         receiver = asyncio.create_task(self._receive(client), name="mqtt-telemetry-receive")

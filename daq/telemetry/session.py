@@ -7,11 +7,12 @@
    act on `control` (a RunControl) and are noted in the run;
 3. `ended(exc)` if the campaign raised: the state `stopped` (exit 3 or 130: data kept, the run
    resumable) or `failed` (anything else), with the exit status;
-4. `await suspend()` before that loop closes: at most 2 s (or `timeout`) of real time to send
-   what waits, then the connection is closed; what is left waits in the outbox;
+4. `await suspend()` before that loop closes: while connected, at most 2 s (or `timeout`) of
+   real time to send what waits; then the connection is closed; what is left waits in the
+   outbox;
 5. `finish(...)` after the identification, outside any loop: the result (Table I) when there is
-   one, the final state, sent in a loop of its own within `timeout` s of real time, a connection
-   refused by the broker not retried. A Ctrl-C meanwhile cuts it short.
+   one, the final state, sent in a loop of its own within `timeout` s of real time, on one
+   connection attempt (not retried). A Ctrl-C meanwhile cuts it short.
 
 Not done here: the identification itself, printing (the command does both).
 """
@@ -92,7 +93,7 @@ class Telemetry:
 
     async def _flush(self) -> None:
         self.link.start()
-        await self.link.stop(self.settings.timeout)
+        await self.link.stop(self.settings.timeout, connect=True)
 
     def _command(self, word: str) -> None:
         control = self.control
