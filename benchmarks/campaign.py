@@ -595,6 +595,16 @@ def realtime(args: argparse.Namespace, work: Path) -> None:
             ),
         ]
         per = lag.get("per_second", [])
+        if len(per) > 2:
+            n = sorted(k for _, k, _ in per[1:-1])  # whole seconds only
+            rows.append(
+                (
+                    f"  wakes per second ({1 / lag['period_s']:.0f} with no lag)",
+                    f"min {n[0]}, median {n[len(n) // 2]}, max {n[-1]}; "
+                    f"{sum(k < 50 for k in n)} of {len(n)} seconds with fewer than 50 "
+                    "(the loop congested: per-wake percentiles under-weight such seconds)",
+                )
+            )
         if len(per) > 10:
             steady = [m for s, _, m in per if 10 <= s < per[-1][0] - 2]
             if steady:
