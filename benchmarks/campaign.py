@@ -639,9 +639,10 @@ def realtime(args: argparse.Namespace, work: Path) -> None:
     if calls:
         report_calls(calls, lag)
     print(
-        "   note: the simulator's counters are taken just after the runtime adds its taps and "
-        "just after it removes them, so frames in flight at either end make a small "
-        "difference in either direction; the sequence numbers tell losses inside the span."
+        "   note: sim_counts 'start' is read just after the runtime adds its taps, 'end' after "
+        "runtime.stop() removed them and awaited its tasks: frames the simulator sent in between "
+        "(on real time, whole catch-up bursts) count in 'end' without a row; the sequence "
+        "numbers tell losses inside the recorded span."
     )
 
 
