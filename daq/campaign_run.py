@@ -236,6 +236,7 @@ async def execute(
             control=control,
         )
         runtime.progress.done = done
+        runtime.keep_rows = len(plan) if plan.stage == "first" else 0
         runtime.progress.valid = prior_valid
         runtime.progress.total = total
         await runtime.start()

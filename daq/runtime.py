@@ -203,7 +203,10 @@ class CampaignRuntime:
         self._raw: collections.deque[RawRecord] = collections.deque()
         self._tasks: list[asyncio.Task[None]] = []
         self._posture = -1
-        self.rows: list[dict[str, Any]] = []  # the posture rows recorded by this runtime
+        # the first `keep_rows` posture rows recorded by this runtime (an adaptive campaign's first
+        # stage, for its intermediate identification; none by default: a long run stays flat)
+        self.rows: list[dict[str, Any]] = []
+        self.keep_rows = 0
         self._judged_until = math.inf  # clock time up to which health events were judged
 
     # -- plumbing -------------------------------------------------------------------------------
@@ -609,7 +612,8 @@ class CampaignRuntime:
             row[f"count_{m}"] = get(m).count
         self._drain_once()
         self.rec.add_posture(row)
-        self.rows.append(row)
+        if len(self.rows) < self.keep_rows:
+            self.rows.append(row)
         self.progress.done += 1
         self.progress.valid += int(valid)
         if self.on_progress:
