@@ -80,6 +80,24 @@ def serving_child(proc: subprocess.Popen[str], limit: float = 60.0) -> int:
     raise AssertionError(f"no simulator child served (exit {proc.poll()})")
 
 
+def opened_pty(proc: subprocess.Popen[str], limit: float = 30.0) -> None:
+    """Wait until `proc` holds a pty open (the serial transport of its rig is connected)."""
+    t_end = time.monotonic() + limit
+    while time.monotonic() < t_end and proc.poll() is None:
+        try:
+            fds = list(Path(f"/proc/{proc.pid}/fd").iterdir())
+        except OSError:
+            fds = []
+        for fd in fds:
+            try:
+                if os.readlink(fd).startswith("/dev/pts/"):
+                    return
+            except OSError:
+                continue
+        time.sleep(0.05)
+    raise AssertionError(f"the parent opened no pty (exit {proc.poll()})")
+
+
 def serve(tmp_path: Path, rig: Path, endpoints: Path) -> tuple[subprocess.Popen[str], dict]:
     """`daq sim serve --owned` in its own process; its endpoints once published."""
     proc = subprocess.Popen(
@@ -221,6 +239,7 @@ def test_a_child_terminated_by_someone_else_is_heard(tmp_path: Path) -> None:
     )
     try:
         child = serving_child(proc)
+        opened_pty(proc)  # the parent is connected: the child dies under a running probe
         os.kill(child, signal.SIGTERM)
         _, err = proc.communicate(timeout=60)
     finally:

@@ -364,7 +364,9 @@ async def test_a_broker_killed_mid_run_costs_messages_not_the_run(
     run completes with every posture, the messages the 3-message queue could not hold are counted
     in telemetry events of the run file, and postures after the restart are published live."""
     broker = brokers().start()
-    n = 10
+    # 15 postures after the restart: longer than the client's backoff (0.5, 1, 2, 4 s) can make
+    # it wait after a few seconds down, however fast the stepped clock runs
+    n = 20
     async with Subscriber(broker.port) as sub:
         run = Run(tmp_path, broker.port, n, "telemetry.mqtt.queue=3", "identify.enabled=false")
         async with run:
