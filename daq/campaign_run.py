@@ -41,6 +41,7 @@ from daq.observers import RunObserver
 from daq.recorder import Column, Layout, Recorder, can_columns, event_columns, serial_columns
 from daq.recovery import approach
 from daq.run_control import RunControl
+from daq.runfile import RunData, read_run
 from daq.runtime import (
     POSTURE_COLUMNS,
     CampaignRuntime,
@@ -200,8 +201,13 @@ async def execute(
     from daq.simulated import truth_text
 
     total = campaign.spec.postures.count if plan.stage == "first" else len(plan)
-    prior = _first_stage_rows(out, len(plan)) if resume and plan.stage == "first" else []
-    prior_valid = _valid_in(out) if resume else 0
+    recorded = read_run(out) if resume else None  # read once, before the recorder opens it
+    prior = (
+        _first_stage_rows(recorded, len(plan))
+        if recorded is not None and plan.stage == "first"
+        else []
+    )
+    prior_valid = int(np.sum(recorded.valid)) if recorded is not None else 0
     conn = await connect(campaign.rig)
     locks: list[int] = []
     rec: Recorder | None = None
@@ -209,7 +215,7 @@ async def execute(
     sim_start: dict[str, Any] | None = None
     watch: asyncio.Task[None] | None = None
     wall0, clock0 = time.monotonic(), conn.clock.now()
-    skipped0 = _skipped(conn)
+    skipped0 = conn.sim_skipped()
     try:
         kinds = {n: d.driver for n, d in campaign.rig.spec.devices.items()}
         roles = roles_from_drivers(conn.drivers, kinds)
@@ -284,17 +290,12 @@ async def execute(
         if rec is not None:
             wall = time.monotonic() - wall0
             # what the rig achieved: clock time less what an in-process simulator gave up
-            clock = conn.clock.now() - clock0 - (_skipped(conn) - skipped0)
+            clock = conn.clock.now() - clock0 - (conn.sim_skipped() - skipped0)
             _set(rec, "clock_ratio", clock / wall if wall > 0 else math.nan)
             rec.close()
         for fd in locks:
             os.close(fd)
         await conn.close()
-
-
-def _skipped(conn: Any) -> float:
-    """Clock seconds an in-process simulated rig gave up so far (0 for other back-ends)."""
-    return float(getattr(getattr(conn.sim, "rig", None), "skipped", 0.0) or 0.0)
 
 
 async def _watch_behind(sim_rig: Any, runtime: CampaignRuntime, period: float = 1.0) -> None:
@@ -324,18 +325,8 @@ def _record_plan(rec: Recorder, plan: Plan, offset: int = 0) -> None:
     rec.maybe_flush()
 
 
-def _valid_in(out: Path) -> int:
-    """Valid postures a run file holds already (a resumed run counts on from them)."""
-    from daq.runfile import read_run
-
-    return int(np.sum(read_run(out).valid))
-
-
-def _first_stage_rows(out: Path, k: int) -> list[dict[str, Any]]:
+def _first_stage_rows(run: RunData, k: int) -> list[dict[str, Any]]:
     """The first `k` posture rows a resumed adaptive run recorded (fewer if it has fewer)."""
-    from daq.runfile import read_run
-
-    run = read_run(out)
     m = run.measurements
     n = min(k, len(run.valid))
     return [

@@ -30,11 +30,6 @@ def _rate(before: dict[str, Any], after: dict[str, Any]) -> float:
     return n / span if span > 0 else 0.0
 
 
-def _skipped(conn: Any) -> float:
-    """Clock seconds an in-process simulated rig gave up so far (0 for any other back-end)."""
-    return float(getattr(getattr(conn.sim, "rig", None), "skipped", 0.0) or 0.0)
-
-
 async def probe(
     rig: Rig, seconds: float = 1.0, endpoints: dict[str, Any] | None = None
 ) -> list[dict[str, Any]]:
@@ -50,10 +45,10 @@ async def probe(
     try:
         await conn.clock.sleep(SETTLE)  # streams start, queues drain
         before = {n: d.health() for n, d in conn.drivers.items()}
-        skipped0 = _skipped(conn)
+        skipped0 = conn.sim_skipped()
         await conn.clock.sleep(seconds)
         rows = []
-        behind = _skipped(conn) - skipped0
+        behind = conn.sim_skipped() - skipped0
         if behind > 0:  # the in-process simulator could not hold its clock: not healthy
             rows.append(
                 {

@@ -72,6 +72,11 @@ class ConnectedRig:
         self.endpoints: dict[str, Any] | None = None
         self.workdir = tempfile.TemporaryDirectory(prefix="hexdaq-")
 
+    def sim_skipped(self) -> float:
+        """Clock seconds an in-process simulated rig gave up so far, falling behind a scaled
+        clock (0 for any other back-end)."""
+        return float(getattr(getattr(self.sim, "rig", None), "skipped", 0.0) or 0.0)
+
     async def close(self) -> None:
         for d in self.drivers.values():
             with contextlib.suppress(Exception):

@@ -39,7 +39,7 @@ import numpy as np
 
 from calib import InputError
 from daq.hdf5_guard import call_with_deadline
-from daq.runfile import H5_ERRORS, _open, h5_reason
+from daq.runfile import H5_ERRORS, h5_reason, open_run_file
 
 RUNTIME = "runtime"  # the source of the runtime's own events
 
@@ -295,7 +295,7 @@ def _not_daq_run(open_for_writing: bool, calibrations: tuple[Calibration, ...]) 
 
 
 def _summary(path: Path) -> RunSummary:
-    with _open(path) as f:
+    with open_run_file(path) as f:
         open_for_writing = bool(f.swmr_mode)
         source = f.attrs.get("source")
         source = source.decode("utf-8", "replace") if isinstance(source, bytes) else source

@@ -165,7 +165,9 @@ def _geometry(f: h5py.File, key: str, path: Path) -> Geometry:
         raise InputError(str(path), where, exc.message) from None
 
 
-def _open(path: Path) -> h5py.File:
+def open_run_file(path: Path) -> h5py.File:
+    """An HDF5 run file opened for reading (as a SWMR reader when its writer still has it open
+    or was killed); InputError for anything else."""
     check_regular_input(path)
     try:
         with path.open("rb") as fh:
@@ -285,7 +287,7 @@ def _dtype_name(dtype: np.dtype) -> str:
 
 
 def _read_run(path: Path) -> RunData:
-    with _open(path) as f:
+    with open_run_file(path) as f:
         _check_header(f, path)
         nominal = _geometry(f, "model/nominal", path)
         grp = _get(f, "postures", path, "/postures")
@@ -362,7 +364,7 @@ class DatasetInfo:
 
 def _list_datasets(path: Path) -> list[DatasetInfo]:
     found: list[DatasetInfo] = []
-    with _open(path) as f:
+    with open_run_file(path) as f:
 
         def visit(name: str, obj: object) -> None:
             if isinstance(obj, h5py.Dataset):

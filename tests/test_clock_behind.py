@@ -4,11 +4,11 @@ healthy, and a run records `behind` events and the ratio it achieved."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import h5py
+
+from tests.test_run import daq
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"
@@ -24,16 +24,6 @@ def fast_rig(tmp_path: Path) -> Path:
     rig = tmp_path / "rig.toml"
     rig.write_text(text.replace("speed = 1.0", f"speed = {SPEED}"))
     return rig
-
-
-def daq(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "daq.cli", *args],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
 
 
 def test_probe_of_a_rig_that_falls_behind_is_not_healthy(tmp_path: Path) -> None:

@@ -9,18 +9,10 @@ from pathlib import Path
 
 import h5py
 
+from tests.test_run import daq
+
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"
-
-
-def daq(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "daq.cli", *args],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
 
 
 def test_a_run_stopped_after_its_last_posture_resumes_to_its_end(tmp_path: Path) -> None:

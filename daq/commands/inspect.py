@@ -30,10 +30,10 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
 
 def _being_written(path: Path) -> bool:
     from daq.hdf5_guard import call_with_deadline
-    from daq.runfile import _open
+    from daq.runfile import open_run_file
 
     def flags(p: Path) -> bool:
-        with _open(p) as f:
+        with open_run_file(p) as f:
             return bool(f.swmr_mode)
 
     try:

@@ -24,9 +24,8 @@ import h5py
 import numpy as np
 
 from calib import InputError
-from calib.files import check_regular_input
 from daq.hdf5_guard import call_with_deadline
-from daq.runfile import H5_ERRORS, LIBVER, h5_reason
+from daq.runfile import H5_ERRORS, h5_reason, open_run_file
 
 MAX_EVENTS = 100_000
 CHANNELS = ("joints", "lvdt", "alpha", "beta", "phi")
@@ -75,21 +74,6 @@ class RunExtras:
     campaign_text: str | None
     calibrations: tuple[SavedCalibration, ...]
     latest_calibration: str | None
-
-
-def _open(path: Path) -> h5py.File:
-    """The run file for reading (`daq.runfile.read_run` has checked it first); a file whose
-    writer still has it open (or was killed) only opens as a SWMR reader."""
-    check_regular_input(path)
-    try:
-        try:
-            return h5py.File(path, "r")
-        except OSError as exc:
-            if "consistency flags" not in str(exc):
-                raise
-            return h5py.File(path, "r", swmr=True, libver=LIBVER)
-    except H5_ERRORS as exc:
-        raise InputError(str(path), "", f"not a readable HDF5 file ({h5_reason(exc)})") from None
 
 
 def _member(parent: h5py.Group, name: str, path: Path, key: str) -> Any:
@@ -234,7 +218,7 @@ def _calibrations(f: h5py.File, path: Path) -> tuple[tuple[SavedCalibration, ...
 
 
 def _read_extras(path: Path, n_postures: int) -> RunExtras:
-    with _open(path) as f:
+    with open_run_file(path) as f:
         grp = f["postures"]  # read_run has checked it is a group with N rows
         columns: dict[str, np.ndarray] = {}
         for name, tail in POSTURE_COLUMNS.items():
