@@ -214,6 +214,7 @@ async def execute(
     runtime: CampaignRuntime | None = None
     sim_start: dict[str, Any] | None = None
     watch: asyncio.Task[None] | None = None
+    behind: BehindWatch | None = None
     wall0, clock0 = time.monotonic(), conn.clock.now()
     skipped0 = conn.sim_skipped()
     try:
@@ -248,7 +249,8 @@ async def execute(
         await runtime.start()
         sim_start = conn.sim.counts() if conn.sim is not None else None
         if conn.sim is not None:
-            watch = asyncio.get_running_loop().create_task(_watch_behind(conn.sim.rig, runtime))
+            behind = BehindWatch(conn.sim.rig, runtime)
+            watch = asyncio.get_running_loop().create_task(behind.watch())
         if resume:
             runtime.event("resume", "runtime", f"continuing at posture {done + 1}")
         moves = moves_of(plan)
@@ -282,6 +284,8 @@ async def execute(
             watch.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await watch
+        if behind is not None:
+            behind.check()  # what was given up since the last look, however short the run
         if runtime is not None:
             await runtime.stop()
         if rec is not None and sim_start is not None:
@@ -298,22 +302,33 @@ async def execute(
         await conn.close()
 
 
-async def _watch_behind(sim_rig: Any, runtime: CampaignRuntime, period: float = 1.0) -> None:
+class BehindWatch:
     """An in-process simulated rig on a scaled clock that gives up backlog (the host cannot hold
     the speed) says so in the run: a `behind` event with the clock seconds not simulated, each
-    time more were given up (checked every `period` wall seconds)."""
-    seen = 0.0
-    while True:
-        await asyncio.sleep(period)
-        skipped = float(sim_rig.skipped)
-        if skipped > seen:
-            runtime.event(
+    time more were given up. `watch` looks every `period` wall seconds; the run calls `check`
+    once more at its end, so a run shorter than a period is not silent."""
+
+    def __init__(self, sim_rig: Any, runtime: CampaignRuntime, period: float = 1.0) -> None:
+        self.sim_rig = sim_rig
+        self.runtime = runtime
+        self.period = period
+        self.seen = 0.0
+
+    def check(self) -> None:
+        skipped = float(self.sim_rig.skipped)
+        if skipped > self.seen:
+            self.runtime.event(
                 "behind",
                 "sim",
-                f"{skipped - seen:.3f} s of clock time not simulated "
+                f"{skipped - self.seen:.3f} s of clock time not simulated "
                 f"({skipped:.3f} s in all): the host cannot hold the clock's speed",
             )
-            seen = skipped
+            self.seen = skipped
+
+    async def watch(self) -> None:
+        while True:
+            await asyncio.sleep(self.period)
+            self.check()
 
 
 def _record_plan(rec: Recorder, plan: Plan, offset: int = 0) -> None:
