@@ -33,14 +33,16 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse
+import cProfile
 import dataclasses
-import json
+import pstats
 import time
 import tracemalloc
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from figures import Figures, add_json_argument, finish
 from scipy.optimize import least_squares
 
 from calib import (
@@ -155,7 +157,7 @@ def main() -> None:
         default=1000,
         help="largest ik-residual size for the least_squares dogbox baseline",
     )
-    ap.add_argument("--json", type=Path, help="also write the goals table to this JSON file")
+    add_json_argument(ap)
     args = ap.parse_args()
     nominal = hexaslide()
     sizes = [int(s) for s in args.sizes.split(",") if s]
@@ -189,12 +191,6 @@ def main() -> None:
                 extra = f"   {t.cpu / a.cpu:5.1f}x our CPU; max |dp|/std vs ours {dz:.1e}"
                 row(f"{method}, least_squares dogbox", n, t, rd.n_iterations, extra)
 
-    goals = []
-
-    def goal(figure: str, value: float, unit: str, target: str, met: bool, **more) -> None:
-        goals.append({"figure": figure, "value": value, "unit": unit, "goal": target, "met": met})
-        goals[-1].update(more)
-
     n0 = 100 if ("fk", 100) in ours else sizes[0]
     m0 = campaigns[n0]
     labels = {"trf": "2-point FD, trf (as lsqnonlin)", "dogbox": "2-point FD, dogbox"}
@@ -217,76 +213,111 @@ def main() -> None:
         )
     print(f"load average at end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
-    if ("fk", 10000) in ours:
-        t = ours["fk", 10000]
-        d = dogbox["fk", 10000]
-        goal(
-            "fk, 10,000 postures: wall s (best)",
-            t.wall,
-            "s",
-            f"<= {GOAL_FK_10K_S}",
-            t.wall <= GOAL_FK_10K_S,
-            baseline=d.wall,
-            ratio=d.wall / t.wall,
-        )
-        goal(
-            "fk, 10,000 postures: CPU s (best)",
-            t.cpu,
-            "s",
-            f"<= {GOAL_FK_10K_S}",
-            t.cpu <= GOAL_FK_10K_S,
-            baseline=d.cpu,
-            ratio=d.cpu / t.cpu,
-        )
+    profile_text = ""
+    if ("fk", 10000) in ours and ours["fk", 10000].wall > GOAL_FK_10K_S:
+        profile_text = profile_fk(nominal, campaigns[10000])
+        print("fk at 10,000 postures over its goal; " + profile_text)
+    figs = Figures("identify")
+    how_t = (
+        "calib.identify on a synthetic campaign of exactly N valid postures; best of "
+        f"{args.repeat} untraced runs (wall: perf_counter, CPU: process_time), in turns with "
+        "its baseline; OPENBLAS_NUM_THREADS=1"
+    )
+    for method, method_sizes in (("fk", sizes), ("ik-residual", ik_sizes)):
+        for n in method_sizes:
+            t, d = ours[method, n], dogbox.get((method, n))
+            goal = ("<=", GOAL_FK_10K_S) if method == "fk" and n == 10000 else None
+            for kind in ("wall", "cpu"):
+                figs.add(
+                    f"{method}, {n:,} postures: {kind} time (best of {args.repeat})",
+                    getattr(t, kind),
+                    "s",
+                    goal=goal,
+                    baseline=None if d is None else getattr(d, kind),
+                    baseline_name="least_squares dogbox, analytic J" if d is not None else "",
+                    how=how_t,
+                )
+    if profile_text:
+        for f in figs.figures:
+            if f.name.startswith("fk, 10,000") and f.met is False:
+                f.note = "where the time goes (cProfile of one more run): " + profile_text
+    how_fd = (
+        f"ours (fk, Gauss-Newton) and scipy least_squares with jac='2-point' over the same "
+        f"weighted residuals, forward kinematics from the commanded poses at every call; best of "
+        f"{args.repeat} untraced runs each, in turns"
+    )
     for solver in labels:
         for kind in ("wall", "cpu"):
             b, o = getattr(fd[solver], kind), getattr(base, kind)
-            goal(
-                f"fk, {n0} postures: speed-up over 2-point FD, {solver} ({kind})",
+            figs.add(
+                f"fk, {n0} postures: speed-up over 2-point FD least_squares {solver} ({kind})",
                 b / o,
                 "x",
-                f">= {GOAL_FD_SPEEDUP:.0f}",
-                b / o >= GOAL_FD_SPEEDUP,
-                baseline=b,
-                ratio=b / o,
+                goal=(">=", GOAL_FD_SPEEDUP),
+                how=how_fd + f"; FD {b:.3f} s, ours {o:.4f} s",
             )
     ik_big = max(ik_sizes) if ik_sizes else 0
     if ("ik-residual", 1000) in ours and ik_big > 1000:
         a, b = ours["ik-residual", 1000], ours["ik-residual", ik_big]
         per = (b.cpu / ik_big) / (a.cpu / 1000)
-        goal(
-            f"ik-residual: CPU per posture at {ik_big} over at 1000",
+        figs.add(
+            f"ik-residual: CPU per posture at {ik_big:,} over that at 1,000 (1 = linear)",
             per,
             "",
-            f"<= {GOAL_LINEARITY} (1 = linear)",
-            per <= GOAL_LINEARITY,
-            seconds_1000=a.cpu,
-            seconds_big=b.cpu,
-            wall_1000=a.wall,
-            wall_big=b.wall,
+            goal=("<=", GOAL_LINEARITY),
+            how=f"best CPU times {a.cpu:.3f} s at 1,000 and {b.cpu:.3f} s at {ik_big:,}",
+        )
+        ia, ib = a.result.n_iterations, b.result.n_iterations
+        figs.add(
+            f"ik-residual: CPU per posture and iteration at {ik_big:,} over that at 1,000",
+            per * ia / ib,
+            "",
+            how=f"the same times over the solver's iterations: {ia} at 1,000, {ib} at {ik_big:,}",
+            note="the goal's figure counts the iterations too; this one is the cost of one",
         )
     for method in ("fk", "ik-residual"):
         if (method, 10000) in ours:
             t = ours[method, 10000]
-            goal(
+            d = dogbox.get((method, 10000))
+            figs.add(
                 f"{method}, 10,000 postures: peak memory",
                 t.peak_mib,
                 "MiB",
-                f"<= {GOAL_PEAK_MIB:.0f}",
-                t.peak_mib <= GOAL_PEAK_MIB,
+                goal=("<=", GOAL_PEAK_MIB),
+                baseline=None if d is None else d.peak_mib,
+                baseline_name="least_squares dogbox" if d is not None else "",
+                how="tracemalloc peak of one more run of each (not among the timed runs)",
             )
-    print()
-    print(f"{'goal':<62}{'value':>12}  {'target':<22}{'baseline':>10}  met")
-    for g in goals:
-        base_s = f"{g['baseline']:.3f}" if "baseline" in g else ""
-        print(
-            f"{g['figure']:<62}{g['value']:>12.3f}  {g['goal']:<22}{base_s:>10}  "
-            f"{'met' if g['met'] else 'NOT met'}"
+    for solver in labels:
+        figs.add(
+            f"2-point FD least_squares {solver}, {n0} postures: peak memory",
+            fd[solver].peak_mib,
+            "MiB",
+            how="tracemalloc peak of one more run (the same separate pass as ours)",
         )
-    if args.json:
-        args.json.write_text(
-            json.dumps({"load_average": list(os.getloadavg()), "goals": goals}, indent=2) + "\n"
-        )
+    figs.add(
+        f"fk, {n0} postures: peak memory",
+        base.peak_mib,
+        "MiB",
+        how="tracemalloc peak of one more run (the same separate pass as the FD baselines)",
+    )
+    finish(figs, args.json)
+
+
+def profile_fk(nominal, m, top: int = 8) -> str:
+    """cProfile of one fk identification: the functions with the most own time, as text."""
+    prof = cProfile.Profile()
+    prof.enable()
+    identify(nominal, m)
+    prof.disable()
+    st = pstats.Stats(prof)
+    total = st.total_tt
+    rows = sorted(st.stats.items(), key=lambda kv: kv[1][2], reverse=True)[:top]
+    parts = []
+    for (file, line, func), (_, ncalls, tt, ct, _) in rows:
+        where = f"{Path(file).parent.name}/{Path(file).name}:{line}" if line else file
+        parts.append(f"{func} ({where}) {tt:.3f} s own, {ct:.3f} s cum, {ncalls} calls")
+    return f"{total:.2f} s profiled in all; largest own times: " + "; ".join(parts)
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
+import argparse
 import math
 import sys
 from pathlib import Path
@@ -40,6 +41,7 @@ from sim_devices import ErrorModel, true_geometry
 from sim_devices.synth import synthesize_at
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from figures import Figures, add_json_argument, finish
 from optimal_vs_random import predicted
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "campaign.toml"
@@ -78,6 +80,10 @@ def true_figures(truth, plans) -> tuple[float, float, float]:
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_json_argument(ap)
+    a = ap.parse_args()
+    figs = Figures("margins")
     print(
         f"{'plan':>22} {'strategy':>8} {'cond':>7} {'O1':>8} {'predicted um':>12} "
         f"{'true inside':>11} {'true |LVDT| mm':>14} {'true tilt deg':>13}"
@@ -104,6 +110,22 @@ def main() -> None:
                 f"{ident.observability_o1:>8.4g} {predicted(g, poses, hold):>12.2f} "
                 f"{inside * 100:>10.0f}% {lvdt * 1e3:>14.2f} {math.degrees(tilt):>13.2f}"
             )
+            how = "100 postures of examples/campaign.toml; see benchmarks/margins.py"
+            figs.add(f"{label}, {strategy}: condition number", ident.condition_number, how=how)
+            figs.add(
+                f"{label}, {strategy}: predicted RMS position error",
+                predicted(g, poses, hold),
+                "um",
+                how=how,
+            )
+            figs.add(
+                f"{label}, {strategy}: planned postures inside the true rig's range",
+                100 * inside,
+                "%",
+                goal=(">=", 100.0) if "margins" in label or "adapt" in label else None,
+                how=how,
+            )
+    finish(figs, a.json)
 
 
 if __name__ == "__main__":

@@ -37,6 +37,7 @@ import argparse
 import math
 
 import numpy as np
+from figures import Figures, add_json_argument, finish
 
 from calib import (
     Geometry,
@@ -105,7 +106,9 @@ def main() -> None:
     ap.add_argument("--postures", type=int, default=100)
     ap.add_argument("--plans", type=int, default=4)
     ap.add_argument("--truths", type=int, default=10)
+    add_json_argument(ap)
     a = ap.parse_args()
+    figs = Figures("optimal_vs_random")
     n, seeds, truths = a.postures, range(1, a.plans + 1), range(1, a.truths + 1)
     for name, make in RIGS.items():
         g = make()
@@ -133,6 +136,9 @@ def main() -> None:
                 f"  {strategy:>8} {n:>6} {cond:>7.4g} {o1:>8.4g} {hold:>11.2f} {phi:>7.2f} "
                 f"{model:>8.2f} {pred[strategy]:>12.2f}"
             )
+            how = f"{a.plans} plans x {a.truths} true rigs, median (see the module docstring)"
+            figs.add(f"{name} rig, {n} {strategy}: hold-out RMS position", hold, "um", how=how)
+            figs.add(f"{name} rig, {n} {strategy}: model error RMS", model, "um", how=how)
         match = None
         for k in (1.5, 2.0, 2.5, 3.0, 4.0, 6.0, 8.0):
             m = int(k * n)
@@ -167,6 +173,14 @@ def main() -> None:
             f"({scaled:.0f} scaling it as 1/sqrt(count)), {np.median(gain):.0f} by the "
             "D-efficiency"
         )
+        figs.add(
+            f"{name} rig: random postures matching {n} optimal (predicted model error)",
+            match,
+            "postures",
+            how=f"random counts tried 1.5 to 8 x {n}; D-efficiency says {np.median(gain):.0f}",
+            missing="" if match else f"more than {int(8 * n)}",
+        )
+    finish(figs, a.json)
 
 
 if __name__ == "__main__":

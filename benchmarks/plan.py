@@ -22,6 +22,8 @@ import math
 import time
 from pathlib import Path
 
+from figures import Figures, add_json_argument, finish
+
 from daq.campaign import load_campaign
 from daq.overrides import parse_override
 from sequencer import make_plan
@@ -86,6 +88,7 @@ def main() -> None:
     ap.add_argument("--sizes", default="100,1000,10000")
     ap.add_argument("--optimal-sizes", default="100,1000")
     ap.add_argument("--repeat", type=int, default=1)
+    add_json_argument(ap)
     a = ap.parse_args()
     rows = [("random", int(s)) for s in a.sizes.split(",") if s]
     rows += [("optimal", int(s)) for s in a.optimal_sizes.split(",") if s]
@@ -94,6 +97,7 @@ def main() -> None:
         f"{'moves s':>7} {'setpoints':>10} {'per N log N':>11}"
     )
     base: dict[str, float] = {}
+    figs = Figures("plan")
     for strategy, n in rows:
         f = run(strategy, n, a.repeat)
         per = f["total"] / (n * math.log(n))
@@ -102,6 +106,15 @@ def main() -> None:
             f"{strategy:>8} {n:>8} {f['total']:>8.2f} {f['postures']:>7.2f} {f['order']:>7.2f} "
             f"{f['moves']:>7.2f} {int(f['setpoints']):>10} {per / base[strategy]:>11.2f}"
         )
+        figs.add(
+            f"plan {n:,} postures ({strategy}), every setpoint checked",
+            f["total"],
+            "s",
+            how=f"sequencer.make_plan on examples/campaign.toml, best wall of {a.repeat}; "
+            f"{int(f['setpoints']):,} setpoints; time per N log N {per / base[strategy]:.2f} "
+            "of that at the smallest size",
+        )
+    finish(figs, a.json)
 
 
 if __name__ == "__main__":
