@@ -11,5 +11,6 @@ COMMANDS = (
     "probe",
     "sim_serve",
     "report",
+    "study",
     # further commands register here
 )
