@@ -27,12 +27,14 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import least_squares
 
 from calib.errors import GeometryError, IdentificationError
+from calib.extension import GROUPS
 from calib.fk_jacobian import computed_pose_derivatives, weighted_pose_error_jacobian
 from calib.gauss_newton import gauss_newton, normal_equation_step
 from calib.geometry import Geometry
@@ -61,6 +63,9 @@ from calib.statistics import (
 from calib.variable_projection import eliminated_step
 from calib.workspace import unreachable_reason
 
+if TYPE_CHECKING:
+    from calib.extension_identify import ExtensionEstimate
+
 log = logging.getLogger(__name__)
 
 METHODS = ("fk", "ik-residual")
@@ -88,8 +93,12 @@ class IdentifyOptions:
     ftol: float = 1e-10
     xtol: float = 1e-10
     gtol: float = 1e-10
+    extension: tuple[str, ...] = ()
+    """Groups of `calib.extension.GROUPS` added to the paper's model (fk only); () the paper's."""
 
     def __post_init__(self) -> None:
+        if not set(self.extension) <= set(GROUPS):
+            raise ValueError(f"extension must name groups of {tuple(GROUPS)}, got {self.extension}")
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
         if self.solver not in SOLVERS:
@@ -109,7 +118,8 @@ class IdentificationResult:
     sensor noise the solve was weighted by; `sigma2` the a-posteriori variance factor of the
     weighted residuals; `residual_ratio` the RMS of each residual component over the RMS its noise
     model predicts (x, y, z, phi for fk; the six sliders for ik-residual): values far from 1 say
-    the assumed noise of that sensor is off."""
+    the assumed noise of that sensor is off; `extension` the extension parameters'
+    estimates (`calib.extension_identify.ExtensionEstimate`) when the model was extended."""
 
     method: str
     nominal: Geometry
@@ -137,6 +147,7 @@ class IdentificationResult:
     n_iterations: int
     nfev: int
     elapsed_s: float
+    extension: ExtensionEstimate | None = None
 
     def strongly_correlated(self, threshold: float = 0.95) -> list[tuple[str, str, float]]:
         """Pairs of free parameters whose |correlation| exceeds threshold, strongest first."""
@@ -395,6 +406,10 @@ def identify(
     IdentificationError when fewer equations remain than free parameters.
     """
     opt = options or IdentifyOptions()
+    if opt.extension:
+        from calib.extension_identify import identify_extended
+
+        return identify_extended(nominal, m, opt)
     t0 = time.perf_counter()
     n_input = len(m)
     finite = m.finite()
