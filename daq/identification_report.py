@@ -7,12 +7,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from functools import partial
 from typing import Any
 
 import numpy as np
 
 from calib import Geometry, IdentifyOptions, ParameterSpace, identify
 from calib.evaluation import Comparison, compare, split_holdout
+from calib.extension import units_of
+from calib.extension_identify import ExtensionEstimate, extended_compare
 from calib.identification import IdentificationResult
 from calib.statistics import COMPONENTS, ErrorStats
 from daq.runfile import RunData
@@ -115,6 +118,8 @@ class IdentifyReport:
         if truth is not None:
             for n, t in zip(r.names, truth, strict=True):
                 out["parameters"][n]["true"] = float(t)
+        if r.extension is not None:
+            out["model_extension"] = extension_summary(r.extension)
         return out
 
     def true_vector(self) -> np.ndarray | None:
@@ -122,6 +127,36 @@ class IdentifyReport:
         if self.run.truth is None:
             return None
         return ParameterSpace(self.result.nominal).to_vector(self.run.truth)
+
+
+def extension_summary(x: ExtensionEstimate) -> dict[str, Any]:
+    """The `model_extension` section of the JSON document (only with `--model-extension`):
+    the groups; per parameter of the selected groups its unit (m, rad, or 1 for dimensionless),
+    nominal (0), identified, std (null when fixed or unidentifiable), free, identifiable (null
+    when fixed) and weak; `weak` lists the weak ones (unidentifiable, std above the bound's
+    half-width, or |correlation| > 0.99 with another parameter: hold them with --fix), and
+    `correlated` the pairs with |correlation| > 0.95 that involve an extension parameter. The
+    Table I figures of the document (`rms_after`, `holdout_rms_after`, ...) are those of the
+    extended model."""
+    params = {}
+    for i, n in enumerate(x.names):
+        if not x.active[i]:
+            continue
+        params[n] = {
+            "unit": units_of(n),
+            "nominal": 0.0,
+            "identified": float(x.value[i]),
+            "std": _num(x.std[i]) if x.free[i] else None,
+            "free": bool(x.free[i]),
+            "identifiable": bool(x.identifiable[i]) if x.free[i] else None,
+            "weak": n in x.weak,
+        }
+    return {
+        "groups": list(x.groups),
+        "parameters": params,
+        "weak": list(x.weak),
+        "correlated": [{"a": a, "b": b, "correlation": c} for a, b, c in x.correlated()[:20]],
+    }
 
 
 def _num(v: float) -> float | None:
@@ -142,6 +177,12 @@ def _stats(tag: str, s: ErrorStats) -> dict[str, Any]:
     }
 
 
+def _extended_compare(
+    before: Geometry, after: Geometry, m: Any, *, estimate: ExtensionEstimate
+) -> Comparison:
+    return extended_compare(before, after, estimate, m)
+
+
 def run_identification(
     run: RunData,
     nominal: Geometry | None = None,
@@ -150,13 +191,19 @@ def run_identification(
     seed: int = 0,
     options: IdentifyOptions | None = None,
 ) -> IdentifyReport:
-    """Identify from the valid, finite rows of `run`; a seeded fraction is held out for checking."""
+    """Identify from the valid, finite rows of `run`; a seeded fraction is held out for checking.
+
+    With a model extension (`options.extension`) Table I is that of the extended model on both
+    sides: the nominal geometry with the extension at its nominal values (0) before, the
+    identified geometry and extension after."""
     nominal = nominal or run.nominal
     valid_rows = np.flatnonzero(run.valid)
     n_invalid = len(run.valid) - len(valid_rows)
     m = run.measurements.subset(valid_rows)
     train_idx, hold_idx = split_holdout(len(m), holdout, seed)
     result = identify(nominal, m.subset(train_idx), options)
-    train = compare(nominal, result.identified, m.subset(train_idx[result.used_rows]))
-    hold = compare(nominal, result.identified, m.subset(hold_idx)) if len(hold_idx) else None
+    ext = result.extension
+    comp = compare if ext is None else partial(_extended_compare, estimate=ext)
+    train = comp(nominal, result.identified, m.subset(train_idx[result.used_rows]))
+    hold = comp(nominal, result.identified, m.subset(hold_idx)) if len(hold_idx) else None
     return IdentifyReport(run, result, train, hold, n_invalid, len(hold_idx))

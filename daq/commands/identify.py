@@ -47,6 +47,12 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
         "--fix", metavar="NAME,...", help="parameters held at nominal (wildcards: chain*.l)"
     )
     s.add_argument(
+        "--model-extension",
+        metavar="NAME,...",
+        help="identify device parameters beyond the paper's model as well: ujoint, encoder, "
+        "inclinometer or all (fk method only; their parameters can be held with --fix)",
+    )
+    s.add_argument(
         "--loss",
         choices=("linear", "soft_l1", "huber", "cauchy", "arctan"),
         default="linear",
@@ -85,7 +91,8 @@ def is_identify_summary(path: Path) -> bool:
 
 def run(args: argparse.Namespace) -> int:
     from calib import Geometry, IdentificationError, IdentifyOptions, InputError
-    from calib.parameters import match_names
+    from calib.extension import extension_names, parse_extensions
+    from calib.parameters import PARAMETER_NAMES, match_names
     from daq.console import make_console, shown
     from daq.identification_report import run_identification
     from daq.runfile import read_run, save_calibration
@@ -103,7 +110,13 @@ def run(args: argparse.Namespace) -> int:
         force=args.force,
     )
     fixed = tuple(p.strip() for p in (args.fix or "").split(",") if p.strip())
-    match_names(fixed)  # unknown patterns are bad input, before any work
+    extension = parse_extensions(args.model_extension or "")
+    if args.model_extension is not None and not extension:
+        raise InputError("--model-extension", args.model_extension, "names no extension")
+    if extension and args.method != "fk":
+        raise InputError("--model-extension", args.model_extension, "needs --method fk")
+    # unknown patterns are bad input, before any work
+    match_names(fixed, PARAMETER_NAMES + extension_names(extension))
     data = read_run(run_path)
     if args.save:
         check_in_place(run_path, "--save")
@@ -115,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
             "it can be read but not extended",
         )
     nominal = Geometry.load(args.model) if args.model else None
-    options = IdentifyOptions(method=args.method, fixed=fixed, loss=args.loss)
+    options = IdentifyOptions(method=args.method, fixed=fixed, loss=args.loss, extension=extension)
     log.info("identifying from %s (%d postures)", shown(run_path), len(data.measurements))
     try:
         report = run_identification(
@@ -134,6 +147,8 @@ def run(args: argparse.Namespace) -> int:
     console = make_console(132)
     if not args.quiet:
         print_report(report, console, parameters=not args.no_parameters)
+        if report.result.extension is not None:
+            print_extension(report.result.extension, console)
     if args.out_model:
         console.print(f"identified geometry written to {shown(args.out_model)}")
     if args.json:
@@ -141,3 +156,40 @@ def run(args: argparse.Namespace) -> int:
     if saved:
         console.print(f"results saved in {shown(args.run)}:/calibration/{saved}")
     return 0
+
+
+def print_extension(x: Any, console: Any) -> None:
+    """The extension parameters (mm, deg, or parts per million for the dimensionless ones) with
+    their std, and which are weak."""
+    import math
+
+    from rich.table import Table
+
+    from calib.extension import units_of
+
+    scale = {"m": (1e3, "mm"), "rad": (180.0 / math.pi, "deg"), "1": (1e6, "ppm")}
+    t = Table(title=f"Model extension ({', '.join(x.groups)})", title_justify="left")
+    for head in ("parameter", "unit", "identified", "std", ""):
+        t.add_column(head, justify="left" if head in ("parameter", "unit", "") else "right")
+    for i, name in enumerate(x.names):
+        if not x.active[i]:
+            continue
+        k, unit = scale[units_of(name)]
+        if not x.free[i]:
+            std, note = "fixed", ""
+        elif not x.identifiable[i]:
+            std, note = "unidentifiable", "weak"
+        else:
+            std, note = f"{x.std[i] * k:.4f}", "weak" if name in x.weak else ""
+        t.add_row(name, unit, f"{x.value[i] * k:.4f}", std, note)
+    console.print(t)
+    if x.weak:
+        console.print(
+            f"  weak extension parameters (hold them with --fix): {', '.join(x.weak)}",
+            highlight=False,
+        )
+    pairs = x.correlated()
+    if pairs:
+        shown = ", ".join(f"{a}~{b} ({c:+.3f})" for a, b, c in pairs[:5])
+        more = f" and {len(pairs) - 5} more" if len(pairs) > 5 else ""
+        console.print(f"  |correlation| > 0.95: {shown}{more}", highlight=False)
