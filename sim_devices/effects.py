@@ -1,0 +1,416 @@
+"""Non-geometric and device-side effects of the simulated rig: what makes a real calibration
+stop well short of the sensors' resolution.
+
+The identifier's model (54 chain parameters + L0, gamma; the paper's eq. (2)-(4)) describes a
+robot of rigid, exactly built chains and a device that is a line from O to P read by ideal
+sensors. The effects below are what the real rig adds to that. Each is named (`EFFECTS`), has a
+settings class whose defaults are the magnitudes of the "paper" preset, and is off (None) in
+`errors = "table1"`. Magnitudes and their sources:
+
+- `u_joint_offsets` (UJointOffsets): the pins of each U joint of the device link do not
+  intersect; `upper` (0.25 mm) and `lower` (0.15 mm) are the distances between the pins along
+  their common normal, positive towards the platform (geometry and signs:
+  `sim_devices.device_chain`). Engineering estimate: the position tolerance of a machined cross
+  and its yokes, a few tenths of a millimetre.
+- `inclinometer_axes` (InclinometerAxes): what a biaxial inclinometer really measures. Each axis
+  senses gravity along its sensitive direction on the link, sin(reading) = s . Z; eq. (3) takes
+  the readings for the upper U joint's pin angles, and the alpha axis reads
+  asin(sin alpha cos beta) instead of alpha (up to about 0.4 deg at the workspace's corners).
+  Exact geometry, no magnitude to choose (`sim_devices.device_chain`).
+- `inclinometer_misalignment` (InclinometerMisalignment): the sensor block sits turned on the
+  link by a small rotation vector `rotation` (rad, in the link frame) of 0.1 deg about each of
+  x, y and z. Engineering estimate: a sensor screwed to a machined face, aligned by eye.
+- `inclinometer_cross_axis` (InclinometerCrossAxis): each axis also senses a fraction of the
+  gravity component along the other axis's direction: `alpha_from_beta` 0.5 %,
+  `beta_from_alpha` -0.3 %. Engineering estimate: servo inclinometers of this class are
+  specified at about 1 % cross-axis sensitivity or better.
+- `encoder_coupling` (EncoderCoupling): the rotary encoder sits behind the lower U joint and
+  reads the platform's turn relative to its housing, whose orientation the two U joints set; it
+  differs from the Euler phi by a spin of second order in the tilts of link and platform (about
+  0.3 deg RMS over the default workspace). Exact geometry (`sim_devices.device_chain`).
+- `lvdt_nonlinearity` (LvdtNonlinearity): the LVDT's reading departs from a straight line by an
+  S-shaped error whose largest value is `fraction` (0.25 %) of its full range (+/-12.7 mm), that
+  is 32 um: the Schaevitz HCA's data-sheet non-linearity (+/-0.25 % of full range output).
+- `link_sag` (LinkSag): the link bends under its own weight as a beam pinned at both ends; the
+  inclinometer, `sensor_at` (0.08 m) below the upper joint, reads the bent link's slope there,
+  which leans towards the vertical by q / (24 EI) (L^3 - 6 L x^2 + 4 x^3), q = m g sin(tilt) / L.
+  `mass_kg` 5 kg (about half of the paper's 11 kg device), `flexural_rigidity` 1.3e4 N m^2
+  (engineering estimate: an aluminium tube of 50 mm outside diameter and 5 mm wall): a few
+  microradians, kept because it is there, not because it matters.
+- `slider_lead` (SliderLead): the ball screws' travel deviates from their nominal 10 mm lead,
+  proportionally (`scale`, one per axis, within +/-1.7e-4: +/-50 um per 300 mm, a rolled screw
+  of accuracy class C7) and periodically once a turn (`wobble`, 2 um, engineering estimate).
+  The slider encoders sit on the motors: they read the screw's angle, not the carriage.
+- `slider_backlash` (SliderBacklash): play of `width` (20 um, engineering estimate for a screw
+  nut and coupling without preload) between motor and carriage: the carriage stands `width` / 2
+  behind the motor, against the direction of the move that brought it there.
+- `thermal_drift` (ThermalDrift): the laboratory warms at `rate_k_per_h` (0.5 K/h, engineering
+  estimate of a hall through a working day) from the campaign's start; the robot's steel
+  structure grows by 11.5e-6 /K about O (`robot_per_k`), the device link's aluminium by 23e-6 /K
+  (`link_per_k`), and the inclinometer's zero drifts by `inclinometer_zero_per_k` (10 urad/K,
+  engineering estimate).
+
+The functions are pure and vectorised over postures: `robot_joints` (motor positions to the
+joint values of the true robot's forward kinematics), `platform_pose` (the thermal growth of the
+pose) and `device_signals` (what each device sensor measures at a true pose, before its noise
+and converter). `sim_devices.synth` and the real-time rig (`sim_devices.rig`) call the same
+functions. Not modelled: joint clearances, the robot's and device's compliance under the device's
+weight, the servo transient's effect on the backlash (the carriage takes the flank of the
+commanded move), temperature gradients, sensor dynamics.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Iterable, Mapping
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from calib import Geometry, device_readings
+from sim_devices import device_chain
+from sim_devices.truth import ErrorModel
+
+G = 9.80665  # m/s^2
+LEAD = 0.010  # m: the ball screws' nominal lead (the rig's sensor table)
+
+
+@dataclasses.dataclass(frozen=True)
+class UJointOffsets:
+    upper: float = 0.25e-3
+    lower: float = 0.15e-3
+
+
+@dataclasses.dataclass(frozen=True)
+class InclinometerAxes:
+    """No setting: exact geometry."""
+
+
+@dataclasses.dataclass(frozen=True)
+class InclinometerMisalignment:
+    rotation: tuple[float, float, float] = (math.radians(0.1),) * 3
+
+
+@dataclasses.dataclass(frozen=True)
+class InclinometerCrossAxis:
+    alpha_from_beta: float = 0.005
+    beta_from_alpha: float = -0.003
+
+
+@dataclasses.dataclass(frozen=True)
+class EncoderCoupling:
+    """No setting: exact geometry."""
+
+
+@dataclasses.dataclass(frozen=True)
+class LvdtNonlinearity:
+    fraction: float = 0.0025
+
+
+@dataclasses.dataclass(frozen=True)
+class LinkSag:
+    mass_kg: float = 5.0
+    flexural_rigidity: float = 1.3e4
+    sensor_at: float = 0.08
+
+
+@dataclasses.dataclass(frozen=True)
+class SliderLead:
+    scale: tuple[float, ...] = (1.5e-4, -1.0e-4, 0.8e-4, -1.6e-4, 1.2e-4, -0.5e-4)
+    wobble: float = 2e-6
+    phase: tuple[float, ...] = (0.0, 1.0, 2.0, 3.0, 4.0, 5.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class SliderBacklash:
+    width: float = 20e-6
+
+
+@dataclasses.dataclass(frozen=True)
+class ThermalDrift:
+    rate_k_per_h: float = 0.5
+    robot_per_k: float = 11.5e-6
+    link_per_k: float = 23e-6
+    inclinometer_zero_per_k: float = 10e-6
+
+
+SETTINGS: dict[str, type] = {
+    "u_joint_offsets": UJointOffsets,
+    "inclinometer_axes": InclinometerAxes,
+    "inclinometer_misalignment": InclinometerMisalignment,
+    "inclinometer_cross_axis": InclinometerCrossAxis,
+    "encoder_coupling": EncoderCoupling,
+    "lvdt_nonlinearity": LvdtNonlinearity,
+    "link_sag": LinkSag,
+    "slider_lead": SliderLead,
+    "slider_backlash": SliderBacklash,
+    "thermal_drift": ThermalDrift,
+}
+EFFECTS: tuple[str, ...] = tuple(SETTINGS)
+PRESETS: tuple[str, ...] = ("table1", "none", "paper")
+DEVICE_EFFECTS = (
+    "u_joint_offsets",
+    "inclinometer_axes",
+    "inclinometer_misalignment",
+    "inclinometer_cross_axis",
+    "encoder_coupling",
+    "lvdt_nonlinearity",
+    "link_sag",
+    "thermal_drift",
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class Effects:
+    """Which effects act and their settings (None: off). `Effects()` is none at all."""
+
+    u_joint_offsets: UJointOffsets | None = None
+    inclinometer_axes: InclinometerAxes | None = None
+    inclinometer_misalignment: InclinometerMisalignment | None = None
+    inclinometer_cross_axis: InclinometerCrossAxis | None = None
+    encoder_coupling: EncoderCoupling | None = None
+    lvdt_nonlinearity: LvdtNonlinearity | None = None
+    link_sag: LinkSag | None = None
+    slider_lead: SliderLead | None = None
+    slider_backlash: SliderBacklash | None = None
+    thermal_drift: ThermalDrift | None = None
+
+    @classmethod
+    def paper(cls) -> Effects:
+        """Every effect at the magnitudes stated in this module's docstring."""
+        return cls(**{name: kind() for name, kind in SETTINGS.items()})
+
+    @property
+    def active(self) -> bool:
+        return any(getattr(self, name) is not None for name in EFFECTS)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The effects that act, in `EFFECTS` order."""
+        return tuple(name for name in EFFECTS if getattr(self, name) is not None)
+
+    def without(self, *names: str) -> Effects:
+        """These effects off, the others as they are."""
+        _check_names(names)
+        return dataclasses.replace(self, **dict.fromkeys(names))
+
+    def only(self, *names: str) -> Effects:
+        """Only these effects, with their settings here or, if off here, the paper's."""
+        _check_names(names)
+        return Effects(**{n: getattr(self, n) or SETTINGS[n]() for n in names})
+
+
+def _check_names(names: Iterable[str]) -> None:
+    unknown = [n for n in names if n not in SETTINGS]
+    if unknown:
+        raise ValueError(f"unknown effect {unknown[0]!r} (one of: {', '.join(EFFECTS)})")
+
+
+class Preset(NamedTuple):
+    """A true rig's errors by name: the geometric errors and the effects."""
+
+    errors: ErrorModel
+    effects: Effects
+
+
+def preset(name: str, *, disable: Iterable[str] = (), only: Iterable[str] | None = None) -> Preset:
+    """The named preset ("table1": Table-I-like geometric errors, no effects; "none": the
+    nominal rig, ideal; "paper": table1's geometric errors and every effect), with the effects
+    in `disable` switched off, or only those in `only` on."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown error preset {name!r} (one of: {', '.join(PRESETS)})")
+    errors = ErrorModel.none() if name == "none" else ErrorModel()
+    fx = Effects.paper() if name == "paper" else Effects()
+    if only is not None:
+        fx = Effects.paper().only(*only)
+    return Preset(errors, fx.without(*disable))
+
+
+def from_table(name: str, table: Mapping[str, Mapping[str, Any]] | None) -> Preset:
+    """The preset `name` with the rig file's `[sim.effects]` table applied: per effect,
+    `enabled` (true/false; default: the preset's) and its settings (default: the paper's)."""
+    base = preset(name)
+    fx = base.effects
+    for effect, values in (table or {}).items():
+        _check_names([effect])
+        values = dict(values)
+        enabled = values.pop("enabled", None)
+        current = getattr(fx, effect)
+        on = current is not None if enabled is None else bool(enabled)
+        settings = None
+        if on:
+            kind = SETTINGS[effect]
+            fields = {f.name for f in dataclasses.fields(kind)}
+            bad = set(values) - fields
+            if bad:
+                raise ValueError(f"{effect}: unknown setting {sorted(bad)[0]!r}")
+            given = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
+            settings = dataclasses.replace(current or kind(), **given)
+        fx = dataclasses.replace(fx, **{effect: settings})
+    return Preset(base.errors, fx)
+
+
+# -- the robot side ------------------------------------------------------------------------------
+
+
+def temperature_rise(t: np.ndarray, fx: Effects) -> np.ndarray:
+    """K above the campaign's start at clock times t (s)."""
+    d = fx.thermal_drift
+    t = np.asarray(t, dtype=float)
+    return np.zeros_like(t) if d is None else d.rate_k_per_h * t / 3600.0
+
+
+def approach_directions(commands: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """The direction (+1, -1; 0 for no move) of each axis's move into each commanded posture,
+    the postures (N, 6) visited in order from the slider positions `start` (6,)."""
+    cmd = np.atleast_2d(np.asarray(commands, dtype=float))
+    prev = np.vstack([np.asarray(start, dtype=float)[None], cmd[:-1]])
+    return np.sign(cmd - prev)
+
+
+def carriage(motor: np.ndarray, approach: np.ndarray, fx: Effects) -> np.ndarray:
+    """Where the sliders' carriages stand (N, 6) when the motors, read by the slider encoders,
+    stand at `motor` (N, 6) after moves in the directions `approach` (N, 6): lead error, then
+    backlash."""
+    x = np.asarray(motor, dtype=float)
+    out = x.copy()
+    if fx.slider_lead is not None:
+        s = fx.slider_lead
+        out = out + np.asarray(s.scale) * x
+        out = out + s.wobble * np.sin(2.0 * math.pi * x / LEAD + np.asarray(s.phase))
+    if fx.slider_backlash is not None:
+        out = out - 0.5 * fx.slider_backlash.width * np.asarray(approach, dtype=float)
+    return out
+
+
+def robot_joints(motor: np.ndarray, approach: np.ndarray, t: np.ndarray, fx: Effects) -> np.ndarray:
+    """The slider positions (N, 6) at which the true geometry's forward kinematics gives the
+    robot's pose up to its thermal growth (`platform_pose`): the carriages' positions over the
+    structure's growth factor (every length of the robot grows alike about O, so the pose's
+    position grows by that factor and its orientation is unchanged)."""
+    c = carriage(motor, approach, fx)
+    if fx.thermal_drift is None:
+        return c
+    return c / (1.0 + fx.thermal_drift.robot_per_k * temperature_rise(t, fx))[:, None]
+
+
+def platform_pose(pose: np.ndarray, t: np.ndarray, fx: Effects) -> np.ndarray:
+    """The true pose (N, 6) from the forward kinematics at `robot_joints`: its position grown
+    with the structure."""
+    if fx.thermal_drift is None:
+        return pose
+    out = np.array(pose, dtype=float)
+    out[:, :3] *= (1.0 + fx.thermal_drift.robot_per_k * temperature_rise(t, fx))[:, None]
+    return out
+
+
+# -- the device side -----------------------------------------------------------------------------
+
+
+class DeviceSignals(NamedTuple):
+    """What each device sensor measures (N,): the LVDT's displacement (m), the inclinometer's two
+    angles (rad, each the asin of the gravity it senses), the rotary encoder's angle (rad)."""
+
+    lvdt: np.ndarray
+    alpha: np.ndarray
+    beta: np.ndarray
+    phi: np.ndarray
+
+
+def lvdt_error(displacement: np.ndarray, full_range: float, fraction: float) -> np.ndarray:
+    """The LVDT's departure from its straight line: (3 sqrt(3) / 2) e R (x^3 - x), x the
+    displacement over the range R, largest (e R) at x = +/- 1 / sqrt(3), zero at the centre and
+    at both ends."""
+    x = np.asarray(displacement, dtype=float) / full_range
+    return 1.5 * math.sqrt(3.0) * fraction * full_range * (x**3 - x)
+
+
+def _rotation_vector(v: tuple[float, float, float]) -> np.ndarray:
+    v = np.asarray(v, dtype=float)
+    angle = float(np.linalg.norm(v))
+    if angle == 0.0:
+        return np.eye(3)
+    return device_chain.axis_rotation(v / angle, np.array(angle))
+
+
+def _sag_rotation(g: Geometry, joints: device_chain.DeviceJoints, s: LinkSag) -> np.ndarray:
+    """Rotations (N, 3, 3), in O, of the link's tangent at the inclinometer from its chord."""
+    u = joints.link[..., :, 2]
+    k = np.cross(u, device_chain.Z)
+    sin_tilt = np.linalg.norm(k, axis=1)
+    length = joints.stroke
+    x = s.sensor_at
+    q = s.mass_kg * G * sin_tilt / length
+    slope = q / (24.0 * s.flexural_rigidity) * (length**3 - 6.0 * length * x**2 + 4.0 * x**3)
+    axis = np.where(sin_tilt[:, None] > 0, k / np.maximum(sin_tilt, 1e-300)[:, None], [1, 0, 0])
+    return device_chain.axis_rotation(axis, slope)
+
+
+def _inclinometer(
+    g: Geometry, joints: device_chain.DeviceJoints, t: np.ndarray, fx: Effects
+) -> tuple[np.ndarray, np.ndarray]:
+    """The inclinometer's two angles: the pin angles (eq. (3)'s ideal), or with
+    `inclinometer_axes` the asin of the gravity each axis senses; the other inclinometer effects
+    add their change of the sensed gravity either way."""
+    perturbed = (
+        fx.inclinometer_misalignment is not None
+        or fx.inclinometer_cross_axis is not None
+        or fx.link_sag is not None
+        or fx.thermal_drift is not None
+    )
+    if fx.inclinometer_axes is None and not perturbed:
+        return joints.q_alpha, joints.q_beta
+    frame = joints.link
+    ideal = device_chain.gravity_components(frame, g.gamma)
+    if fx.link_sag is not None:
+        frame = _sag_rotation(g, joints, fx.link_sag) @ frame
+    if fx.inclinometer_misalignment is not None:
+        frame = frame @ _rotation_vector(fx.inclinometer_misalignment.rotation)
+    sensed = device_chain.gravity_components(frame, g.gamma)
+    if fx.inclinometer_cross_axis is not None:
+        c = fx.inclinometer_cross_axis
+        sensed = np.stack(
+            [
+                sensed[:, 0] + c.alpha_from_beta * sensed[:, 1],
+                sensed[:, 1] + c.beta_from_alpha * sensed[:, 0],
+            ],
+            axis=1,
+        )
+    if fx.thermal_drift is not None:
+        zero = fx.thermal_drift.inclinometer_zero_per_k * temperature_rise(t, fx)
+        sensed = sensed + zero[:, None]
+    angles = np.arcsin(np.clip(sensed, -1.0, 1.0))
+    if fx.inclinometer_axes is None:  # the ideal pin angles plus the other effects' change
+        angles = np.stack([joints.q_alpha, joints.q_beta], axis=1) + (
+            angles - np.arcsin(np.clip(ideal, -1.0, 1.0))
+        )
+    return angles[:, 0], angles[:, 1]
+
+
+def device_signals(
+    g: Geometry, pose: np.ndarray, t: np.ndarray | float, fx: Effects
+) -> DeviceSignals:
+    """What the device's sensors measure at the true poses (N, 6) of the true geometry `g` at
+    clock times `t` (s, (N,) or one number), before their noise and converters. With no device
+    effect this is eq. (3)'s inverse and the Euler phi, exactly as without effects."""
+    pose = np.atleast_2d(np.asarray(pose, dtype=float))
+    t = np.broadcast_to(np.asarray(t, dtype=float), (len(pose),))
+    if not any(getattr(fx, name) is not None for name in DEVICE_EFFECTS):
+        lvdt, alpha, beta = device_readings(g, pose[:, :3])
+        return DeviceSignals(lvdt, alpha, beta, pose[:, 5].copy())
+    off = fx.u_joint_offsets
+    joints = device_chain.solve_joints(
+        g, pose, 0.0 if off is None else off.upper, 0.0 if off is None else off.lower
+    )
+    L0 = g.L0
+    if fx.thermal_drift is not None:
+        L0 = g.L0 * (1.0 + fx.thermal_drift.link_per_k * temperature_rise(t, fx))
+    lvdt = joints.stroke - L0
+    if fx.lvdt_nonlinearity is not None:
+        lvdt = lvdt + lvdt_error(lvdt, g.lvdt_range, fx.lvdt_nonlinearity.fraction)
+    alpha, beta = _inclinometer(g, joints, t, fx)
+    phi = pose[:, 5].copy()
+    if fx.encoder_coupling is not None:
+        phi = device_chain.encoder_angle(pose, joints.housing)
+    return DeviceSignals(lvdt, alpha, beta, phi)
