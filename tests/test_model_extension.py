@@ -1,0 +1,257 @@
+"""The extended device model (calib.extension): exact derivatives against central differences,
+the paper's model at the nominal extension, recovery of known extension parameters from
+measurements synthesised by the extended model itself with the sensor table's noise, fixing and
+weak parameters, and `daq identify --model-extension`."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from calib import IdentifyOptions, forward_kinematics, identify, inverse_kinematics
+from calib.errors import IdentificationError, InputError
+from calib.evaluation import compare
+from calib.extension import (
+    EXTENSION_NAMES,
+    GROUPS,
+    N_EXTENSION,
+    device_errors,
+    extended_readings,
+    parse_extensions,
+)
+from calib.extension_identify import ExtendedFkProblem, extended_compare
+from calib.kinematics import pose_jacobian
+from calib.measurements import Measurements, SensorNoise
+from calib.model import pose_error_whitening, pose_errors
+from calib.parameters import ParameterSpace
+from calib.workspace import sample_postures
+from sim_devices.truth import ErrorModel, true_geometry
+from tests.conftest import EXAMPLE, RIGS
+
+ALL = tuple(GROUPS)
+# a device with offsets of a millimetre or two, U-joint axes turned by a few degrees, and
+# inclinometer terms of a few parts per thousand
+TRUE_Q = np.array([1.0e-3, -1.5e-3, 0.03, -0.05, 3e-3, -2e-3, 4e-3])
+
+
+def central(f, x: np.ndarray, h: float) -> np.ndarray:
+    cols = []
+    for k in range(x.size):
+        e = np.zeros_like(x)
+        e[k] = h
+        cols.append((f(x + e) - f(x - e)) / (2 * h))
+    return np.stack(cols, axis=-1)
+
+
+def campaign(g, truth, q, n: int, rng: np.random.Generator) -> Measurements:
+    """n postures measured on `truth` by the extended device q: servo control error 15 um, then
+    the sensor table's noise on every reading (sliders 2 um, LVDT 3 um, inclinations 10 urad,
+    encoder 14 urad)."""
+    x = sample_postures(g, n, rng)
+    lam = inverse_kinematics(g, x) + rng.normal(0, 15e-6, (n, 6))
+    fk = forward_kinematics(truth, lam, x)
+    ok = fk.converged
+    x, lam, poses = x[ok], lam[ok], fk.poses[ok]
+    lvdt, alpha, beta, phi = extended_readings(truth, q, poses)
+    k = len(x)
+    noise = SensorNoise()
+    return Measurements(
+        lam + rng.normal(0, noise.joint, (k, 6)),
+        lvdt + rng.normal(0, noise.lvdt, k),
+        alpha + rng.normal(0, noise.inclination, k),
+        beta + rng.normal(0, noise.inclination, k),
+        phi + rng.normal(0, noise.phi, k),
+        x,
+    )
+
+
+@pytest.fixture(params=["default", "vertical-rails"])
+def rig(request):
+    return RIGS[request.param]()
+
+
+def test_device_error_derivatives_match_central_differences(rig) -> None:
+    rng = np.random.default_rng(3)
+    x = sample_postures(rig, 12, rng)
+    lvdt, alpha, beta, phi = extended_readings(rig, TRUE_Q, x)
+    m = Measurements(inverse_kinematics(rig, x), lvdt, alpha, beta, phi + 1e-3, x)
+    q = TRUE_Q * 1.3
+    de = device_errors(rig.L0, rig.gamma, q, m, x, ALL)
+
+    def e(L0, gamma, qq, poses, mm=m):
+        return device_errors(L0, gamma, qq, mm, poses, ALL, jac=False).e
+
+    num_q = central(lambda qq: e(rig.L0, rig.gamma, qq, x), q, 1e-6)
+    np.testing.assert_allclose(de.d_extension, num_q, rtol=1e-6, atol=1e-9)
+    num_dev = central(lambda v: e(v[0], v[1], q, x), np.array([rig.L0, rig.gamma]), 1e-6)
+    np.testing.assert_allclose(de.d_device, num_dev, rtol=1e-6, atol=1e-9)
+    num_pose = np.stack(
+        [
+            central(lambda xi, i=i: e(rig.L0, rig.gamma, q, xi[None], m.subset([i]))[0], x[i], 1e-6)
+            for i in range(3)
+        ]
+    )
+    np.testing.assert_allclose(de.d_pose[:3], num_pose, rtol=1e-6, atol=1e-9)
+
+
+def test_problem_jacobian_matches_central_differences() -> None:
+    """The whole weighted Jacobian, chain parameters through forward kinematics included."""
+    g = RIGS["default"]()
+    rng = np.random.default_rng(5)
+    truth = true_geometry(g, ErrorModel(), rng)
+    m = campaign(g, truth, TRUE_Q, 15, rng)
+    space = ParameterSpace(g)
+    p0 = space.to_vector(g)
+    free = np.ones(56, dtype=bool)
+    qfree = np.ones(N_EXTENSION, dtype=bool)
+    poses0 = forward_kinematics(g, m.joints, m.pose_cmd).poses
+    W = pose_error_whitening(g, m, np.linalg.inv(pose_jacobian(g, poses0)), SensorNoise())
+    problem = ExtendedFkProblem(
+        space, m, p0, free, np.zeros(N_EXTENSION), qfree, ALL, poses0, W, SensorNoise()
+    )
+    x = np.concatenate([space.to_vector(truth), TRUE_Q * 0.7]) + rng.normal(0, 1e-4, 63)
+    J = problem.jac(x)
+    num = central(problem.fun, x, 1e-7)
+    scale = np.abs(num).max(axis=0) + 1e-300
+    assert np.max(np.abs(J - num) / scale) < 1e-4
+
+
+def test_nominal_extension_is_the_paper_model() -> None:
+    g = RIGS["default"]()
+    rng = np.random.default_rng(2)
+    truth = true_geometry(g, ErrorModel(), rng)
+    m = campaign(g, truth, np.zeros(N_EXTENSION), 20, rng)
+    e_paper, fk = pose_errors(g, m)
+    for groups in ((), ("ujoint", "inclinometer")):
+        e = device_errors(g.L0, g.gamma, np.zeros(N_EXTENSION), m, fk.poses, groups).e
+        np.testing.assert_allclose(e, e_paper, rtol=0, atol=1e-14)
+    # the encoder read across the lower U joint is the Euler phi while the link hangs plumb
+    poses = np.tile([0.0, 0.0, g.L0, 0.02, -0.03, 0.1], (3, 1))
+    phi = extended_readings(g, np.zeros(N_EXTENSION), poses)[3]
+    np.testing.assert_allclose(phi, 0.1, atol=1e-14)
+    tilted = poses + [0.05, 0.04, 0, 0, 0, 0]
+    phi_t = extended_readings(g, np.zeros(N_EXTENSION), tilted)[3]
+    assert np.all(np.abs(phi_t - 0.1) > 1e-4)  # coupling grows with the link's tilt
+
+
+def test_extended_readings_invert_the_model(rig) -> None:
+    x = sample_postures(rig, 30, np.random.default_rng(9))
+    lvdt, alpha, beta, phi = extended_readings(rig, TRUE_Q, x)
+    m = Measurements(np.zeros((30, 6)), lvdt, alpha, beta, phi)
+    e = device_errors(rig.L0, rig.gamma, TRUE_Q, m, x, ALL, jac=False).e
+    assert np.max(np.abs(e)) < 1e-13
+
+
+def test_parse_extensions() -> None:
+    assert parse_extensions("encoder, ujoint") == ("ujoint", "encoder")
+    assert parse_extensions("all") == ALL
+    with pytest.raises(InputError, match="not a model extension"):
+        parse_extensions("ujoint,sag")
+
+
+@pytest.mark.parametrize("rig_name,seed", [("default", 1), ("vertical-rails", 2)])
+def test_recovers_known_extension_within_four_sigma(rig_name: str, seed: int) -> None:
+    """Measurements synthesised by the extended model: the extended identification reaches the
+    noise floor on a hold-out set, every extension parameter lies within 4 sigma of its true
+    value, and the paper's model is left far above (its hold-out errors are millimetres)."""
+    g = RIGS[rig_name]()
+    rng = np.random.default_rng(seed)
+    truth = true_geometry(g, ErrorModel(), rng)
+    train, hold = campaign(g, truth, TRUE_Q, 150, rng), campaign(g, truth, TRUE_Q, 60, rng)
+    r = identify(g, train, IdentifyOptions(extension=ALL))
+    x = r.extension
+    assert r.success and x is not None
+    z = (x.value - TRUE_Q) / x.std
+    assert np.all(np.abs(z) < 4), dict(zip(EXTENSION_NAMES, z, strict=True))
+    after = extended_compare(g, r.identified, x, hold).after.rms
+    assert np.all(after[:3] < 20e-6) and after[3] < 1e-4
+    # the paper's model at the extended fit's geometry: what ignoring the device costs
+    paper = compare(g, r.identified, hold).after.rms
+    assert np.all(paper[:3] > 5 * after[:3])
+    # the 56 are recovered too
+    truth_p = ParameterSpace(g).to_vector(truth)
+    zp = (r.p_identified - truth_p) / r.std
+    assert np.all(np.abs(zp) < 5)
+
+
+def test_fixed_and_weak_extension_parameters() -> None:
+    g = RIGS["default"]()
+    rng = np.random.default_rng(4)
+    truth = true_geometry(g, ErrorModel(), rng)
+    q = TRUE_Q.copy()
+    q[EXTENSION_NAMES.index("incl.cross_beta")] = 0.0
+    m = campaign(g, truth, q, 120, rng)
+    r = identify(g, m, IdentifyOptions(extension=ALL))
+    x = r.extension
+    # the second axis's cross-axis term is nearly a turn of the frame about gravity, which the
+    # chain parameters and gamma also give: reported weak (strongly correlated)
+    assert "incl.cross_beta" in x.weak
+    assert any("incl.cross_beta" in (a, b) for a, b, _ in x.correlated(0.95))
+    r2 = identify(g, m, IdentifyOptions(extension=ALL, fixed=("incl.cross_beta",)))
+    x2 = r2.extension
+    k = EXTENSION_NAMES.index("incl.cross_beta")
+    assert not x2.free[k] and x2.value[k] == 0.0 and np.isnan(x2.std[k])
+    assert "incl.cross_beta" not in x2.weak and "incl.cross_beta" not in r2.identifiability.weak
+    assert np.all(np.abs((x2.value - q) / x2.std)[x2.free] < 4)
+    # only the selected groups are in the model
+    r3 = identify(g, m, IdentifyOptions(extension=("ujoint",)))
+    assert r3.extension.active.sum() == 2 and r3.extension.free.sum() == 2
+    with pytest.raises(IdentificationError, match="fk method"):
+        identify(g, m, IdentifyOptions(method="ik-residual", extension=("ujoint",)))
+    with pytest.raises(InputError, match="matches no parameter"):
+        identify(g, m, IdentifyOptions(extension=("ujoint",), fixed=("encoder.lower_axis",)))
+
+
+def daq(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "daq.cli", *args], capture_output=True, text=True, timeout=300
+    )
+
+
+def test_cli_model_extension(tmp_path: Path) -> None:
+    run = tmp_path / "synth.h5"
+    r = daq("synth", str(run), "--model", str(EXAMPLE), "--postures", "80", "--seed", "3")
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / "id.json"
+    r = daq(
+        "identify",
+        str(run),
+        "--model-extension",
+        "ujoint,inclinometer",
+        "--fix",
+        "incl.cross_beta",
+        "--holdout",
+        "0.25",
+        "--json",
+        str(out),
+    )
+    assert r.returncode == 0, r.stderr
+    assert "Model extension (ujoint, inclinometer)" in r.stdout
+    doc = json.loads(out.read_text())
+    ext = doc["model_extension"]
+    assert ext["groups"] == ["ujoint", "inclinometer"]
+    assert set(ext["parameters"]) == {
+        "ujoint.upper",
+        "ujoint.lower",
+        "incl.scale_alpha",
+        "incl.scale_beta",
+        "incl.cross_beta",
+    }
+    assert ext["parameters"]["incl.cross_beta"]["free"] is False
+    assert ext["parameters"]["incl.cross_beta"]["std"] is None
+    assert ext["parameters"]["ujoint.lower"]["unit"] == "m"
+    assert len(doc["parameters"]) == 56  # the paper's table keeps its shape
+    # the simulated rig of the paper's model: the extension finds nothing beyond noise
+    for p in ext["parameters"].values():
+        if p["free"]:
+            assert abs(p["identified"]) < 5 * p["std"]
+    assert doc["holdout_rms_after"]["x"] < 30e-6
+    bad = daq("identify", str(run), "--model-extension", "ujoint,sag")
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "sag" in bad.stderr
+    bad = daq("identify", str(run), "--model-extension", "ujoint", "--method", "ik-residual")
+    assert bad.returncode == 2 and "needs --method fk" in bad.stderr
