@@ -127,10 +127,96 @@ class FaultSpec(Strict):
         return self
 
 
+Fraction = Annotated[float, Field(ge=-0.05, le=0.05, allow_inf_nan=False)]
+SmallAngle = Annotated[float, Field(ge=-0.05, le=0.05, allow_inf_nan=False)]  # rad
+Offset = Annotated[float, Field(ge=-5e-3, le=5e-3, allow_inf_nan=False)]  # m
+
+
+class EffectSpec(Strict):
+    """One effect of `[sim.effects]`: `enabled` (default: whether the `errors` preset has it),
+    and its settings (default: the "paper" preset's magnitudes, `sim_devices.effects`)."""
+
+    enabled: bool | None = None
+
+    def settings(self) -> dict[str, Any]:
+        """The keys given, as `sim_devices.effects.from_table` takes them."""
+        return self.model_dump(exclude_none=True)
+
+
+class UJointOffsetsSpec(EffectSpec):
+    upper: Offset | None = None  # m, between pins 1 and 2 along their common normal
+    lower: Offset | None = None  # m, between pins 3 and 4
+
+
+class InclinometerMisalignmentSpec(EffectSpec):
+    rotation: Annotated[list[SmallAngle], Field(min_length=3, max_length=3)] | None = (
+        None  # rad, in the link frame
+    )
+
+
+class InclinometerCrossAxisSpec(EffectSpec):
+    alpha_from_beta: Fraction | None = None
+    beta_from_alpha: Fraction | None = None
+
+
+class LvdtNonlinearitySpec(EffectSpec):
+    fraction: Annotated[float, Field(ge=0.0, le=0.05, allow_inf_nan=False)] | None = None
+
+
+class LinkSagSpec(EffectSpec):
+    mass_kg: Annotated[float, Field(ge=0.0, le=100.0, allow_inf_nan=False)] | None = None
+    flexural_rigidity: Annotated[float, Field(gt=0.0, allow_inf_nan=False)] | None = None
+    sensor_at: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)] | None = None
+
+
+class SliderLeadSpec(EffectSpec):
+    scale: Annotated[list[Fraction], Field(min_length=6, max_length=6)] | None = None
+    wobble: Annotated[float, Field(ge=0.0, le=1e-3, allow_inf_nan=False)] | None = None
+    phase: Annotated[list[float], Field(min_length=6, max_length=6)] | None = None  # rad, per axis
+
+
+class SliderBacklashSpec(EffectSpec):
+    width: Annotated[float, Field(ge=0.0, le=1e-3, allow_inf_nan=False)] | None = None
+
+
+class ThermalDriftSpec(EffectSpec):
+    rate_k_per_h: Annotated[float, Field(ge=-20.0, le=20.0, allow_inf_nan=False)] | None = None
+    robot_per_k: Annotated[float, Field(ge=0.0, le=1e-4, allow_inf_nan=False)] | None = None
+    link_per_k: Annotated[float, Field(ge=0.0, le=1e-4, allow_inf_nan=False)] | None = None
+    inclinometer_zero_per_k: SmallAngle | None = None  # rad per K
+
+
+class EffectsSpec(Strict):
+    """`[sim.effects]`: per effect of the simulated rig (names: `sim_devices.effects.EFFECTS`),
+    whether it acts and its settings, over the `errors` preset's."""
+
+    u_joint_offsets: UJointOffsetsSpec | None = None
+    inclinometer_axes: EffectSpec | None = None
+    inclinometer_misalignment: InclinometerMisalignmentSpec | None = None
+    inclinometer_cross_axis: InclinometerCrossAxisSpec | None = None
+    encoder_coupling: EffectSpec | None = None
+    lvdt_nonlinearity: LvdtNonlinearitySpec | None = None
+    link_sag: LinkSagSpec | None = None
+    slider_lead: SliderLeadSpec | None = None
+    slider_backlash: SliderBacklashSpec | None = None
+    thermal_drift: ThermalDriftSpec | None = None
+
+    def table(self) -> dict[str, dict[str, Any]]:
+        """The effects given, each with the keys given (`sim_devices.effects.from_table`)."""
+        return {
+            name: spec.settings()
+            for name in type(self).model_fields
+            if (spec := getattr(self, name)) is not None
+        }
+
+
 class SimSpec(Strict):
     seed: Annotated[int, Field(ge=0, le=2**63 - 1)] = 1
     speed: float | str = 1.0  # a factor of real time, or "max" (the stepped clock)
-    errors: Literal["table1", "none"] = "table1"
+    # the true rig's errors: Table-I-like geometric errors ("table1"), none, or those with every
+    # device-side and non-geometric effect of `sim_devices.effects` ("paper")
+    errors: Literal["table1", "none", "paper"] = "table1"
+    effects: EffectsSpec = Field(default_factory=EffectsSpec)
     rates: RatesSpec = Field(default_factory=RatesSpec)
     noise: NoiseSpec = Field(default_factory=NoiseSpec)
     encoder_start_counts: int = 0
