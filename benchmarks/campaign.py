@@ -49,6 +49,7 @@ from typing import Any
 
 import h5py
 import numpy as np
+from figures import Figures, add_json_argument, finish, load_text
 
 from daq.loop_lag import LagMonitor
 from drivers.dbc import load_database
@@ -60,6 +61,8 @@ SUMMARY = re.compile(
     r": (\d+) of (\d+) postures, (\d+) valid, (\d+) retried.*; ([\d.]+) s of rig time in ([\d.]+) s"
 )
 PROGRESS = re.compile(r"^posture (\d+) of (\d+):")
+GOAL_RSS_KIB_PER_POSTURE = 1.0
+GOAL_LAG_P99_MS = 1.0
 
 # The child of the realtime part with --trace: the product's command, with two methods timed.
 TRACED_CHILD = """
@@ -226,7 +229,7 @@ def ms(x: float | None) -> str:
 
 
 # -- part 1: the stepped clock ------------------------------------------------------------------
-def stepped(args: argparse.Namespace, work: Path) -> None:
+def stepped(args: argparse.Namespace, work: Path, figs: Figures) -> None:
     n = args.postures
     out = work / "stepped.h5"
     cmd = [
@@ -245,151 +248,173 @@ def stepped(args: argparse.Namespace, work: Path) -> None:
     ]
     if not args.identify:
         cmd.append("--no-identify")
-    print(f"== part 1: {n} postures ({args.strategy}) on the stepped clock, examples/sim-rig.toml")
+    stop = args.stop_after
+    print(
+        f"== part 1: {n} postures ({args.strategy}) on the stepped clock, examples/sim-rig.toml"
+        + (f"; SIGINT {stop:g} s after the first posture" if stop else "")
+    )
     print(
         "   "
         + " ".join(["python", *cmd[1:4], "examples/campaign.toml", "--out", out.name, *cmd[7:]])
     )
-    first_mark = max(1, math.ceil(n / 10))
     child: Child
     found: dict[str, Any] = {}
+    track: list[tuple[int, float, float, float]] = []  # posture, t, VmRSS MiB, file bytes
 
     def on_line(t: float, line: str) -> None:
         m = PROGRESS.match(line)
         if m:
             k = int(m.group(1))
-            if k == 1:
-                child.mark("first")
-            if k == first_mark:
-                child.mark("ten")
-            if k == n:
-                child.mark("last")
-            if k * 10 // n != (k - 1) * 10 // n:  # each tenth
-                child.mark(f"tenth{k * 10 // n}")
+            s = child.mark("first") if k == 1 else proc_sample(child.p.pid)
+            size = out.stat().st_size if out.exists() else math.nan
+            if "VmRSS" in s:
+                track.append((k, t, s["VmRSS"], size))
             return
         m = SUMMARY.search(line)
         if m:
             found["summary"] = (t, m)
             child.mark("summary")
-            found["sched"] = thread_sched(child.p.pid)
-            found["size_at_summary"] = out.stat().st_size if out.exists() else None
 
     child = Child(cmd, work, {})
     child.on_line.append(on_line)
+    interrupted = False
+    while child.p.poll() is None:
+        time.sleep(0.05)
+        first = child.marks.get("first")
+        if stop and first and not interrupted and time.monotonic() - first["t"] >= stop:
+            child.mark("sigint")
+            child.p.send_signal(signal.SIGINT)
+            interrupted = True
     rc = child.wait()
     print(child.load_line())
-    if rc != 0:
+    load = child.load_line().removeprefix("machine: ")
+    if rc not in ((130,) if interrupted else (0,)):
         print(f"daq run exited with status {rc}; its stderr ends with:")
         for _, line in child.stderr[-15:]:
             print("   ", line)
+        figs.missing(f"long campaign ({n:,} postures, stepped clock)", f"daq run exited {rc}")
         return
-
     with h5py.File(out, "r") as f:
         p = f["postures"]
         done = int(p["valid"].shape[0])
         valid = int(np.count_nonzero(p["valid"][()]))
-        retries = p["retries"][()]
-        quality = [q.decode() for q in p["quality"][()]]
-        clock_ratio = float(f.attrs["clock_ratio"])
-        t_clock = p["t_clock"][()]
-        calibrated = "calibration" in f
-    bad = sorted({q for q in quality if q != "ok"})
+        t_clock = p["t_clock"][()] if "t_clock" in p else np.array([math.nan])
     size_final = out.stat().st_size
-    size_run = found.get("size_at_summary") or size_final
-
-    t_sum, m = found["summary"]
-    clock_s, run_wall = float(m.group(5)), float(m.group(6))
-    run_cpu = child.marks["summary"].get("cpu", math.nan)
-    first, ten, last = (child.marks.get(k, {}) for k in ("first", "ten", "last"))
-    peak = max((s.get("VmHWM", 0.0) for s in child.samples), default=None)
-    peak = max(peak or 0.0, last.get("VmHWM", 0.0), child.marks["summary"].get("VmHWM", 0.0))
-    rss = [s["VmRSS"] for s in child.samples if "VmRSS" in s]
-    growth = (
-        (last.get("VmRSS", math.nan) - ten.get("VmRSS", math.nan)) * 1024 / max(n - first_mark, 1)
-    )
-    rows = [
-        (
-            "postures",
-            f"{done} of {n} ({args.strategy}), {valid} valid, "
-            f"{int(np.count_nonzero(retries))} retried ({int(retries.sum())} retries)"
-            + (f", qualities {bad}" if bad else ""),
-        ),
-        (
-            "wall time, whole command",
-            f"{child.wall:.1f} s (imports, plan, connect, run"
-            + (", identification)" if args.identify else ")"),
-        ),
-        ("wall time, the run (daq run's figure)", f"{run_wall:.1f} s"),
-        ("time to the first posture", f"{first.get('t', math.nan) - child.t0:.1f} s after launch"),
-        (
-            "CPU time, whole command",
-            f"{child.cpu:.1f} s ({100 * child.cpu / child.wall:.0f} % of one CPU)",
-        ),
-        ("CPU time, up to the end of the run", f"{run_cpu:.1f} s"),
-        (
-            "  waiting for a CPU, up to the end",
-            f"{found['sched']['main']['wait']:.1f} s runnable but not running (event loop "
-            f"thread; it ran {found['sched']['main']['run']:.1f} s)",
-        ),
-        (
-            "postures per wall second",
-            f"{done / run_wall:.2f} (run), {done / child.wall:.2f} (whole command)",
-        ),
-        (
-            "clock s per wall s",
-            f"{clock_s / run_wall:.2f} ({clock_s:.0f} s of rig time; the "
-            f"file's clock_ratio {clock_ratio:.2f}); rig time of the postures "
-            f"{t_clock[-1] - t_clock[0]:.0f} s",
-        ),
-        ("RSS after posture 1", mib(first.get("VmRSS"))),
-        (
-            f"RSS after {first_mark} postures (10 %)",
-            mib(ten.get("VmRSS")) + f", peak so far {mib(ten.get('VmHWM'))}",
-        ),
-        (
-            f"RSS after {n} postures",
-            mib(last.get("VmRSS")) + f", peak so far {mib(last.get('VmHWM'))}",
-        ),
-        (
-            "RSS at each tenth of the postures",
-            " ".join(
-                f"{child.marks[f'tenth{i}'].get('VmRSS', math.nan):.0f}"
-                for i in range(1, 11)
-                if f"tenth{i}" in child.marks
-            )
-            + " MiB",
-        ),
-        ("RSS growth from 10 % to the end", f"{growth:.1f} KiB per posture"),
-        (
-            "peak RSS of the command",
-            mib(peak)
-            + (
-                f" (samples every {child.interval:g} s: {min(rss):.0f} to {max(rss):.0f} MiB)"
-                if rss
-                else ""
-            ),
-        ),
-        (
-            "run file",
-            f"{size_run / 1e6:.1f} MB at the end of the run, {size_run / done / 1e3:.1f} "
-            f"kB per posture"
-            + (
-                f"; {size_final / 1e6:.1f} MB with the calibration saved"
-                if size_final != size_run
-                else ""
-            ),
-        ),
-    ]
-    if args.identify:
-        rows.append(
-            (
-                "identification (summary line to exit)",
-                f"{child.t_exit - t_sum:.1f} s wall, {child.cpu - run_cpu:.1f} s CPU"
-                + ("" if calibrated else " (no calibration saved)"),
-            )
+    inspect = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        r = subprocess.run(
+            [sys.executable, "-m", "daq.cli", "inspect", str(out)],
+            cwd=work,
+            capture_output=True,
+            text=True,
         )
-    print(f"-- figures, part 1 ({n} postures, stepped clock)")
-    table(rows)
+        inspect.append(time.perf_counter() - t0)
+    k = np.array([x[0] for x in track], float)
+    tt = np.array([x[1] for x in track])
+    rss = np.array([x[2] for x in track])
+    size = np.array([x[3] for x in track])
+    steady = k >= max(0.1 * k.max(), 2) if k.size else k.astype(bool)
+
+    def slope(y: np.ndarray) -> float:
+        return float(np.polyfit(k[steady], y[steady], 1)[0]) if steady.sum() > 2 else math.nan
+
+    rate = 1 / slope(tt)  # postures per wall second, from the first tenth to the end
+    kib_per_posture = 1024 * slope(rss)
+    bytes_per_posture = slope(size)
+    first = child.marks["first"]
+    end_t = child.marks["sigint"]["t"] if interrupted else tt[-1]
+    run_wall = end_t - first["t"]
+    what = (
+        f"daq run examples/campaign.toml --set postures.count={n} --set postures.strategy="
+        f"{args.strategy} --no-identify (examples/sim-rig.toml, rig.sim.speed = 'max'), a child "
+        "process; progress lines read as they come, the child's VmRSS and the run file's size "
+        "sampled at each"
+    )
+    partial = (
+        f"; stopped by SIGINT {stop:g} s after the first posture (data kept, exit 130): {done:,} "
+        f"of {n:,} postures measured, the rest extrapolated at the measured rate"
+        if interrupted
+        else ""
+    )
+    how = what + partial
+    figs.add(
+        f"long campaign: postures completed of {n:,}",
+        done,
+        "postures",
+        how=how,
+        load=load,
+        note=f"{valid} valid; {t_clock[-1] - t_clock[0]:.0f} s of rig time",
+    )
+    figs.add(
+        "long campaign: postures per wall second",
+        rate,
+        "postures/s",
+        how=how + "; slope of the progress lines' arrival times from the first tenth on",
+        load=load,
+    )
+    figs.add(
+        f"long campaign: wall time for {n:,} postures" + (" (extrapolated)" if interrupted else ""),
+        (first["t"] - child.t0) + n / rate if interrupted else child.wall,
+        "s",
+        how=how
+        + (
+            f"; start-up (imports, plan, connect) {first['t'] - child.t0:.1f} s measured, plus "
+            f"{n:,} / postures per second"
+            if interrupted
+            else ""
+        ),
+        load=load,
+        note=f"measured: {run_wall:.1f} s from the first posture to the end"
+        + (", 10,000 postures do not fit in make bench's 10 minutes" if interrupted else ""),
+    )
+    figs.add(
+        "long campaign: resident memory after the first posture",
+        first.get("VmRSS"),
+        "MiB",
+        how=how,
+        load=load,
+    )
+    figs.add(
+        f"long campaign: resident memory at the end ({done:,} postures)",
+        rss[-1] if rss.size else None,
+        "MiB",
+        how=how,
+        load=load,
+        note=f"peak {max(s.get('VmHWM', 0.0) for s in [*child.samples, first]):.0f} MiB",
+    )
+    figs.add(
+        "long campaign: resident memory growth",
+        kib_per_posture,
+        "KiB/posture",
+        goal=("<=", GOAL_RSS_KIB_PER_POSTURE),
+        how=how + "; least-squares slope of VmRSS against the posture count from the first tenth "
+        f"on; the goal 'flat' read as at most {GOAL_RSS_KIB_PER_POSTURE:g} KiB a posture "
+        f"({GOAL_RSS_KIB_PER_POSTURE * 10000 / 1024:.0f} MiB over 10,000)",
+        load=load,
+        note=f"{kib_per_posture * n / 1024:.0f} MiB over {n:,} postures at this slope",
+    )
+    figs.add(
+        "long campaign: run-file bytes per posture",
+        bytes_per_posture,
+        "B/posture",
+        how=how + f"; slope of the file's size against the posture count; {size_final:,} bytes "
+        f"in all at {done:,} postures (the plan of all {n:,} postures is written up front)",
+        load=load,
+    )
+    figs.add(
+        f"long campaign: daq inspect on the result ({done:,} postures)",
+        min(inspect),
+        "s",
+        how="python -m daq.cli inspect RUN.h5, best wall of 3"
+        + (f"; exit {r.returncode}" if r.returncode else ""),
+        load=load_text(),
+    )
+    print(
+        f"-- part 1: {done} postures, {rate:.2f} postures/s, RSS {first.get('VmRSS', 0):.0f} -> "
+        f"{rss[-1] if rss.size else math.nan:.0f} MiB ({kib_per_posture:.1f} KiB/posture), "
+        f"{bytes_per_posture:,.0f} B/posture, inspect {min(inspect):.2f} s"
+    )
 
 
 # -- part 2: real time, 1 kHz ---------------------------------------------------------------------
@@ -447,10 +472,17 @@ def check_decoding(ids: np.ndarray, data: np.ndarray, k: int = 50) -> None:
             assert msg.decode(raw)["SEQ"] == (word >> start) & ((1 << length) - 1)
 
 
-def realtime(args: argparse.Namespace, work: Path) -> None:
-    out, lag_path, trace_path = work / "realtime.h5", work / "lag.json", work / "trace.json"
+def realtime(args: argparse.Namespace, work: Path, figs: Figures, backend: str = "sim") -> None:
+    out, lag_path, trace_path = (
+        work / f"realtime-{backend}.h5",
+        work / f"lag-{backend}.json",
+        work / f"trace-{backend}.json",
+    )
+    where = {"sim": "in-process simulator", "sim-process": "simulator across processes"}[backend]
+    flabel = f"daq run in real time, {where}"
     print(
-        f"== part 2: the default campaign on examples/rig.toml (1 kHz boards, real time), "
+        f"== part 2 ({backend}): the default campaign on examples/rig.toml (1 kHz boards, "
+        "real time), "
         f"SIGINT {args.seconds:g} s after the run file appears"
     )
     print(
@@ -468,6 +500,7 @@ def realtime(args: argparse.Namespace, work: Path) -> None:
         str(out),
         "--force",
         "--no-identify",
+        *(["--set", f"rig.backend={backend}"] if backend != "sim" else []),
     ]
     if args.trace:
         cmd = [sys.executable, "-c", TRACED_CHILD, *run_args]
@@ -514,6 +547,7 @@ def realtime(args: argparse.Namespace, work: Path) -> None:
         for line in warnings[-15:]:
             print("   ", line)
         if not out.exists():
+            figs.missing(f"{flabel}: frames lost", f"daq run exited {rc}, no run file")
             return
 
     with h5py.File(out, "r") as f:
@@ -630,7 +664,51 @@ def realtime(args: argparse.Namespace, work: Path) -> None:
                 f"for a CPU {wait:.1f} s ({100 * wait / steady_wall:.0f} %) while recording",
             )
         )
-    print(f"-- figures, part 2 (real time, 1 kHz boards, {args.seconds:g} s)")
+    load = child.load_line().removeprefix("machine: ")
+    how = (
+        "python -m daq.cli run examples/campaign.toml --set rig=rig.toml"
+        + (f" --set rig.backend={backend}" if backend != "sim" else "")
+        + f" --no-identify, SIGINT {args.seconds:g} s after the run file appeared"
+        + (" (30 s instead of 60 s to fit make bench in 10 minutes)" if args.seconds < 60 else "")
+        + "; drivers, runtime and recorder"
+        + (
+            "; Recorder._flush and CampaignRuntime._drain_once timed in the child"
+            if args.trace
+            else ""
+        )
+    )
+    figs.add(
+        f"{flabel}: CAN frames lost (SEQ gaps in the run file)",
+        missing,
+        "frames",
+        goal=("==", 0),
+        how=how + f"; {rx_rows:,} rx rows of {len(streams)} streams over {span:.1f} s",
+        load=load,
+        note=f"{repeats} repeats; health events {health}",
+    )
+    if lag.get("count"):
+        for q in ("p50", "p99", "max"):
+            figs.add(
+                f"{flabel}: event-loop lag, {q}",
+                1e3 * lag[f"{q}_s"],
+                "ms",
+                goal=("<=", GOAL_LAG_P99_MS) if q == "p99" else None,
+                baseline=1e3 * base[f"{q}_s"],
+                baseline_name="idle loop of the benchmark (machine floor)",
+                how=how + "; daq's own monitor HEXDAQ_LOOP_LAG (5 ms sleeper on daq run's loop)",
+                load=load,
+                note=f"{lag['late_count']} of {lag['count']} wakes more than 1 ms late",
+            )
+    else:
+        figs.missing(f"{flabel}: event-loop lag, p99", "no lag report", "ms", goal=("<=", 1.0))
+    figs.add(
+        f"{flabel}: CPU share of daq run while recording",
+        100 * steady_cpu / steady_wall,
+        "% of one CPU",
+        how=how + "; /proc/PID/stat of the daq run process (every thread), file to SIGINT",
+        load=load,
+    )
+    print(f"-- figures, part 2 ({backend}, real time, 1 kHz boards, {args.seconds:g} s)")
     table(rows)
     if warnings:
         print(f"   daq run's stderr ({len(warnings)} lines besides progress), first lines:")
@@ -730,6 +808,16 @@ def main() -> None:
         action="store_false",
         help="realtime part: the plain command, without timing the recorder",
     )
+    ap.add_argument(
+        "--backends", default="sim,sim-process", help="realtime part: rig.backend values"
+    )
+    ap.add_argument(
+        "--stop-after",
+        type=float,
+        metavar="S",
+        help="stepped part: SIGINT S seconds after the first posture (what fits), extrapolate",
+    )
+    add_json_argument(ap)
     ap.add_argument("--keep", metavar="DIR", help="keep the run files in DIR (default: removed)")
     args = ap.parse_args()
     if args.keep:
@@ -738,14 +826,17 @@ def main() -> None:
     else:
         work = Path(tempfile.mkdtemp(prefix="hexdaq-bench-"))
     print(code_line())
+    figs = Figures("campaign")
     try:
         if args.part in ("stepped", "both"):
-            stepped(args, work)
+            stepped(args, work, figs)
         if args.part in ("realtime", "both"):
-            realtime(args, work)
+            for backend in [b for b in args.backends.split(",") if b]:
+                realtime(args, work, figs, backend)
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)
+    finish(figs, args.json)
 
 
 if __name__ == "__main__":
