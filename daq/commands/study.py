@@ -137,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet:
         _print_answer(console, results.by_design(rows))
     n_ok = sum(r["status"] == "ok" for r in rows)
-    console.print(
+    print(
         f"{shown(out_name)}: {len(rows)} campaigns ({n_ok} calibrated) on {n_running} workers in "
         f"{summary['wall_s']:.1f} s ({summary['campaigns_per_s'] or 0:.2f} campaigns/s)"
     )

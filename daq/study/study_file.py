@@ -8,9 +8,10 @@ ends in `_deg`):
   directory like a campaign's `output`), `holdout_postures` (random postures of each true rig,
   measured apart from every campaign, on which the hold-out RMS is computed);
 - `[grid]`: the dimensions, each a list, crossed in this order: `rigs` (nominal geometry files,
-  relative to the study file), `errors` (the simulator's error presets), `strategies` (posture
-  strategies of the sequencer: random, grid, optimal), `postures` (posture counts), `noise`
-  (factors on the simulator's sensor noise), and `seeds` (replicates: a count);
+  relative to the study file), `errors` (the simulator's error settings: a preset's name,
+  `PRESET without EFFECT,...` or `PRESET only EFFECT,...`), `strategies` (posture strategies of
+  the sequencer: random, grid, optimal), `postures` (posture counts), `noise` (factors on the
+  simulator's sensor noise), and `seeds` (replicates: a count);
 - `[postures]`: the sequencer's settings shared by every cell (`min_separation`, `candidates`,
   `criterion`, `grid.lvdt_levels`, `grid.phi_levels`), as in a campaign file;
 - `[workspace]`: the plan's limits, as in a campaign file;
@@ -53,14 +54,23 @@ def _distinct(values: list) -> list:
     return values
 
 
-def _known_preset(name: str) -> str:
-    known = simulator.presets()
-    if name not in known:
-        raise ValueError(f"unknown error preset {name!r}, expected one of {', '.join(known)}")
-    return name
+def _known_preset(text: str) -> str:
+    simulator.parse_errors(text)
+    return text
 
 
 Preset = Annotated[str, AfterValidator(_known_preset)]
+
+
+def _known_pattern(pattern: str) -> str:
+    try:
+        match_names((pattern,))
+    except InputError as exc:
+        raise ValueError(f"{pattern!r} {exc.message}") from None
+    return pattern
+
+
+Pattern = Annotated[str, AfterValidator(_known_pattern)]
 
 
 class StudyMeta(Strict):
@@ -98,16 +108,12 @@ class StudyPostures(Strict):
 class StudyIdentify(Strict):
     method: Literal[METHODS] = "fk"  # type: ignore[valid-type]
     loss: Literal[LOSSES] = "linear"  # type: ignore[valid-type]
-    fix: list[str] = Field(default_factory=list)
+    fix: list[Pattern] = Field(default_factory=list)
 
     @field_validator("fix")
     @classmethod
-    def _known_names(cls, v: list[str]) -> list[str]:
-        try:
-            mask = match_names(tuple(v))
-        except InputError as exc:
-            raise ValueError(exc.message) from None
-        if mask.all():
+    def _not_all(cls, v: list[str]) -> list[str]:
+        if match_names(tuple(v)).all():
             raise ValueError("fixes every parameter: nothing is left to identify")
         return v
 

@@ -121,9 +121,9 @@ def run_cell(cell: Cell, shared: Shared) -> dict[str, Any]:
     except PlanError as exc:
         row.update(status=f"plan refused: {exc}", elapsed_s=time.perf_counter() - start)
         return row
-    meas, valid = simulator.measure(nominal, truth, poses, seeds.noise, cell.noise)
+    meas, valid = simulator.measure(nominal, truth, cell.errors, poses, seeds.noise, cell.noise)
     hold, hold_valid = simulator.measure(
-        nominal, truth, hold_poses, seeds.holdout_noise, cell.noise
+        nominal, truth, cell.errors, hold_poses, seeds.holdout_noise, cell.noise
     )
     hold = hold.subset(np.flatnonzero(hold_valid))
     row.update(n_valid=int(np.sum(valid)), n_holdout=len(hold))
