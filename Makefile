@@ -33,10 +33,7 @@ test: lint
 	$(BIN)/python -m pytest
 
 bench: $(STAMP)
-	$(BIN)/python benchmarks/identify.py
-	$(BIN)/python benchmarks/transport.py --seconds 60
-	$(BIN)/python benchmarks/plan.py
-	$(BIN)/python benchmarks/campaign.py
+	$(BIN)/python benchmarks/run_all.py
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache .ruff_cache .hypothesis

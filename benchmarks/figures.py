@@ -274,7 +274,9 @@ def add_json_argument(parser: Any) -> None:
 
 
 def finish(figures: Figures, json_path: Path | None) -> None:
-    """End of a benchmark run alone: the table, and the figures to `json_path` if given."""
-    print_table(figures.figures, title=f"figures of benchmarks/{figures.benchmark}.py")
+    """End of a benchmark: the figures to `json_path` if given, and their table when it runs
+    alone (run_all.py prints one table of every benchmark's figures instead)."""
+    if not os.environ.get("HEXDAQ_BENCH_DRIVER"):
+        print_table(figures.figures, title=f"figures of benchmarks/{figures.benchmark}.py")
     if json_path is not None:
         figures.write(json_path)

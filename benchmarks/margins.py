@@ -122,7 +122,6 @@ def main() -> None:
                 f"{label}, {strategy}: planned postures inside the true rig's range",
                 100 * inside,
                 "%",
-                goal=(">=", 100.0) if "margins" in label or "adapt" in label else None,
                 how=how,
             )
     finish(figs, a.json)

@@ -274,6 +274,8 @@ def report(figs: Figures, backend: str, ours: dict, base: dict, seconds: float) 
         "frames/s",
         baseline=base["rate"],
         baseline_name=bname,
+        ratio=ours["rate"] / base["rate"] if base["rate"] else None,
+        ratio_means="value / baseline",
         how=how,
         load=both,
     )
