@@ -31,8 +31,9 @@ gravity, pointing down; all vectors in O unless said otherwise):
   gravity along its sensitive axis, sin(angle) = s . Z. In the link frame the alpha axis's
   sensitive direction is y (tilting about x raises it) and the beta axis's is
   (-sin gamma, cos gamma, 0) (tilting about n raises it). With pins 1 and 2 turned, the beta
-  axis reads q_beta exactly, but the alpha axis reads asin(sin q_alpha cos q_beta'), not
-  q_alpha: eq. (3) takes an inclinometer's readings for the pin angles.
+  axis reads q_beta exactly (for gamma = 90 deg; otherwise it also senses cos(gamma)
+  sin(q_alpha), the axes being gamma apart), but the alpha axis reads asin(sin q_alpha cos
+  q_beta), not q_alpha: eq. (3) takes an inclinometer's readings for the pin angles.
 
 Every function is vectorised over postures and pure. Not modelled here: joint clearances, the
 pins' own angular errors (non-perpendicular pins other than through gamma), elastic deflections

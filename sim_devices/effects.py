@@ -17,13 +17,16 @@ settings class whose defaults are the magnitudes of the "paper" preset, and is o
   the readings for the upper U joint's pin angles, and the alpha axis reads
   asin(sin alpha cos beta) instead of alpha (up to about 0.4 deg at the workspace's corners).
   Exact geometry, no magnitude to choose (`sim_devices.device_chain`).
-- `inclinometer_misalignment` (InclinometerMisalignment): the sensor block sits turned on the
-  link by a small rotation vector `rotation` (rad, in the link frame) of 0.1 deg about each of
-  x, y and z. Engineering estimate: a sensor screwed to a machined face, aligned by eye.
+- `inclinometer_misalignment` (InclinometerMisalignment): the sensing axes sit turned on the
+  link by a small rotation vector `rotation` (rad, in the link frame): 0.1 deg about x and y
+  (engineering estimate: a sensor block screwed to a machined face) and 0.5 deg about the link's
+  axis z (a comparable dual-axis servo inclinometer's data sheet gives 0.5 deg typical
+  misalignment of each axis to its housing).
 - `inclinometer_cross_axis` (InclinometerCrossAxis): each axis also senses a fraction of the
   gravity component along the other axis's direction: `alpha_from_beta` 0.5 %,
-  `beta_from_alpha` -0.3 %. Engineering estimate: servo inclinometers of this class are
-  specified at about 1 % cross-axis sensitivity or better.
+  `beta_from_alpha` -0.3 %. Engineering estimate: a servo inclinometer's pendulum responds to
+  the cross axis through its own alignment and flexure, of the order of sin(0.5 deg) = 0.9 % at
+  most.
 - `encoder_coupling` (EncoderCoupling): the rotary encoder sits behind the lower U joint and
   reads the platform's turn relative to its housing, whose orientation the two U joints set; it
   differs from the Euler phi by a spin of second order in the tilts of link and platform (about
@@ -47,8 +50,8 @@ settings class whose defaults are the magnitudes of the "paper" preset, and is o
 - `thermal_drift` (ThermalDrift): the laboratory warms at `rate_k_per_h` (0.5 K/h, engineering
   estimate of a hall through a working day) from the campaign's start; the robot's steel
   structure grows by 11.5e-6 /K about O (`robot_per_k`), the device link's aluminium by 23e-6 /K
-  (`link_per_k`), and the inclinometer's zero drifts by `inclinometer_zero_per_k` (10 urad/K,
-  engineering estimate).
+  (`link_per_k`), and the inclinometer's zero drifts by `inclinometer_zero_per_k` (10 urad/K:
+  2 arcsec/K, a comparable servo inclinometer's data-sheet temperature coefficient of zero).
 
 The functions are pure and vectorised over postures: `robot_joints` (motor positions to the
 joint values of the true robot's forward kinematics), `platform_pose` (the thermal growth of the
@@ -89,7 +92,7 @@ class InclinometerAxes:
 
 @dataclasses.dataclass(frozen=True)
 class InclinometerMisalignment:
-    rotation: tuple[float, float, float] = (math.radians(0.1),) * 3
+    rotation: tuple[float, float, float] = (math.radians(0.1), math.radians(0.1), math.radians(0.5))
 
 
 @dataclasses.dataclass(frozen=True)

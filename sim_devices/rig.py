@@ -44,7 +44,7 @@ from calib import Geometry, inverse_kinematics
 from drivers.clock import Clock, wall_map
 from drivers.conversions import format_panel_line
 from drivers.dbc import load_database
-from sim_devices import limits, servo
+from sim_devices import effects, limits, servo
 from sim_devices.faults import Fault, FaultSet
 from sim_devices.pose_tracker import PoseTracker
 from sim_devices.pty_meter import PtyPort
@@ -132,6 +132,8 @@ class SimConfig:
     servo: servo.ServoParams = dataclasses.field(default_factory=servo.ServoParams)
     faults: tuple[Fault, ...] = ()
     u_joint_limit_deg: float = limits.DEFAULT_U_JOINT_LIMIT_DEG
+    # device-side and non-geometric effects (`sim_devices.effects`; none by default)
+    effects: effects.Effects = dataclasses.field(default_factory=effects.Effects)
 
 
 class SimRig:
@@ -173,6 +175,12 @@ class SimRig:
         self._ok_sliders = self.sliders()  # where the last pose inside the limits was
         self._tracker = PoseTracker(truth, home)
         self._readings = (0.0, 0.0, 0.0)
+        # with effects: each axis's last move direction (backlash), what the encoder reads, and
+        # the pose and rig time the device's signals were last computed at
+        self._fx = config.effects
+        self._approach = np.zeros(6)
+        self._phi: float | None = None
+        self._signals_at: tuple[np.ndarray, float, np.ndarray, tuple, float] | None = None
         self.t = 0.0
         self.ticks = 0
         db = load_database()
@@ -254,6 +262,7 @@ class SimRig:
             self._latched[axis] = True
             st = dataclasses.replace(st, fault=True)
         elif abs(target - st.target) > 1e-7:  # more than the command's resolution
+            self._approach[axis] = math.copysign(1.0, target - st.target)
             st = servo.retarget(st, target, self.cfg.servo, self.rng)
         self.axes[axis] = st
 
@@ -264,13 +273,37 @@ class SimRig:
     def sliders(self) -> np.ndarray:
         return np.array([a.position for a in self.axes])
 
+    def _joints(self, motor: np.ndarray) -> np.ndarray:
+        """The joint values of the true robot's forward kinematics at these motor positions."""
+        if not self._fx.active:
+            return motor
+        return effects.robot_joints(
+            motor[None], self._approach[None], np.array([self.t]), self._fx
+        )[0]
+
+    def _device_signals(self) -> None:
+        """With effects: the true pose with its thermal growth and what the device's sensors
+        measure there (`sim_devices.effects`), computed again when the tracked pose has changed
+        or a second of rig time has passed (the drift is slow)."""
+        if not self._fx.active:
+            return
+        pose = self._tracker.pose
+        last = self._signals_at
+        if last is None or not np.array_equal(last[0], pose) or self.t - last[1] >= 1.0:
+            t = np.array([self.t])
+            grown = effects.platform_pose(pose[None], t, self._fx)[0]
+            sig = effects.device_signals(self.truth, grown[None], t, self._fx)
+            readings = (float(sig.lvdt[0]), float(sig.alpha[0]), float(sig.beta[0]))
+            last = self._signals_at = (pose.copy(), self.t, grown, readings, float(sig.phi[0]))
+        self.pose, self._readings, self._phi = last[2].copy(), last[3], last[4]
+
     def _update_pose(self) -> None:
         """The true pose at the sliders, unless that is past a limit (an overtravel)."""
         lam = self.sliders()
         moving = any(a.ref_vel != 0.0 or a.ref != a.target for a in self.axes)
         # near an end stop the pose follows the sliders exactly (a solve whenever they have moved
         # 10 um), so that a stop is judged on the exact pose
-        if not self._tracker.update(lam, moving and not self._near):
+        if not self._tracker.update(self._joints(lam), moving and not self._near):
             self._overtravel(limits.ASSEMBLY, "the true robot cannot assemble at these sliders")
             return
         if not np.array_equal(lam, self._ok_sliders):  # the rig moved: is it past a stop?
@@ -282,6 +315,7 @@ class SimRig:
                 return
         self.pose = self._tracker.pose
         self._readings = self._tracker.readings
+        self._device_signals()
         self._ok_sliders = lam
 
     def _overtravel(self, name: str, what: str) -> None:
@@ -289,9 +323,11 @@ class SimRig:
         for i, st in enumerate(self.axes):
             self._latched[i] = True
             self.axes[i] = servo.hold(st, float(self._ok_sliders[i]))
-        if self._tracker.update(self.sliders(), False):
+        if self._tracker.update(self._joints(self.sliders()), False):
             self.pose = self._tracker.pose
             self._readings = self._tracker.readings
+            self._signals_at = None
+            self._device_signals()
         self._ok_sliders = self.sliders()
         pose = self.pose.copy()
         self.overtravels.append((self.t, name, pose))
@@ -380,7 +416,7 @@ class SimRig:
 
     def _rotary_frame(self, out: list[can.Message]) -> None:
         b, s = self.cfg.boards, self.cfg.sensors
-        phi = self.pose[5] + self._extra("rotary", 0)
+        phi = (self.pose[5] if self._phi is None else self._phi) + self._extra("rotary", 0)
         if s.phi_noise:  # drawn only when asked for: the other draws stay as they were
             phi += float(self.rng.normal(0.0, s.phi_noise))
         count = round(phi / b.rad_per_count) + b.rotary_start_counts
