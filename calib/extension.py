@@ -1,54 +1,58 @@
-"""The extended device model: U-joint offsets, the rotary encoder's coupling, the inclinometer's
-alignment, on top of the paper's eq. (3) and (4).
+"""The extended device model: U-joint offsets, the rotary encoder read across the lower U joint,
+what the inclinometer really senses and its alignment, the LVDT's scale and non-linearity, on
+top of the paper's eq. (3) and (4).
 
-Frames and conventions are the paper's (base frame O at the upper U joint, Z down along gravity,
-X along the inclinometer's first axis; platform frame P at the lower U joint, z' along the rotary
-encoder's axis; R = R_Y(theta) R_X(psi) R_z(phi)). SI units: m, rad, dimensionless factors.
-Every parameter's nominal value is 0, which gives back the paper's model exactly.
+Frames and conventions are the paper's (base frame O at the upper U joint, Z down along gravity;
+platform frame P at the lower U joint, z' along the rotary encoder's axis; R = R_Y(theta)
+R_X(psi) R_z(phi)). SI units: m, rad, dimensionless factors. Every extension parameter's nominal
+value is 0. The device, from the base to the platform (R_a(t): the turn by t about the unit a):
 
-The device chain, from the base to the platform:
+1. Upper U joint. Pin 1 is fixed in the base, through O, along n = (cos gamma, sin gamma, 0)
+   (the paper's gamma; Y at 90 deg); turned by q_beta it gives F1 = R_n(q_beta). Pin 2 is
+   carried by it along F1 x; turned by q_alpha it gives the link's frame
+   R_L = R_n(q_beta) R_X(q_alpha), whose z is the link's axis u. Eq. (3) is exactly
+   u = R_L z with alpha = q_alpha, beta = q_beta: the paper takes the inclinometer's readings for
+   these pin angles.
+2. `ujoint.upper` (m): pin 2 crosses the line through O along F1 z at this distance from O
+   (the pins' common normal; positive towards P, 0 when the pins intersect).
+3. The link: from pin 2 along u, L0 + Lm to pin 3 (Lm the LVDT's displacement); so L0 + Lm is
+   the distance between pins 2 and 3.
+4. Lower U joint. Pin 3 is fixed in the link along R_L R_z(k) x, k = `encoder.lower_axis`
+   (rad; 0: parallel to pin 2, the link's yokes in phase), turned by p1; pin 4 is carried by it
+   and the encoder housing's frame is R_M = R_L R_z(k) R_X(p1) R_Y(p2) R_z(-k), whose z is the
+   platform's z' (p1, p2 follow from z'). `ujoint.lower` (m): P lies at this distance beyond
+   pin 3 along R_L R_z(k) R_X(p1) z (positive towards the platform).
+   So P = (L0 + Lm) u + d_upper F1 z + d_lower R_L R_z(k) R_X(p1) z.
+5. Rotary encoder (`encoder`): it reads the platform's turn about z' relative to the housing,
+   R = R_M R_z(phi_enc), not the Euler phi (they differ by a spin of second order in the tilts
+   of link and platform). Without the `encoder` extension the model takes the Euler phi (the
+   paper).
+6. Inclinometer (`inclinometer`): each axis senses gravity along its sensitive direction, in
+   the link frame y for alpha and (-sin gamma, cos gamma, 0) for beta, both turned by the sensor's
+   mounting misalignment, the rotation vector (`incl.misalign_x`, `incl.misalign_y`,
+   `incl.misalign_z`) (rad, link frame): g_i = Z . (R_L R_mis s_i). Each axis also senses a
+   fraction c = `incl.cross_axis` of the other's: sin(alpha_m) = g_a + c g_b,
+   sin(beta_m) = g_b + c g_a. A sensor whose axes sense c_a g_b and c_b g_a has c = (c_a + c_b) / 2;
+   the other half, c_a = -c_b, has exactly the first-order effect of a turn about the link's
+   axis, so `incl.misalign_z` stands for that turn plus (c_a - c_b) / 2 (for gamma = 90 deg: two
+   parameters with one effect cannot both be identified). The pin angles are solved from the
+   readings (Newton, per posture). Without the extension the readings are the pin angles.
+7. LVDT (`lvdt`): the displacement from the reading m, x = (1 + s) m + c m^3 / R^2, R the
+   nominal geometry's LVDT range, s = `lvdt.scale`, c = `lvdt.cubic` (a linear and an S-shaped
+   departure from the data sheet's volts per metre).
 
-1. Upper U joint. Its first axis is fixed in the base, horizontal, at azimuth `encoder.upper_axis`
-   (k_u) from Y about Z; its second axis is carried by the first and is, at home, at k_u from X.
-   With k_u = 0 the link's frame is R_L = R_Y(q1) R_X(q2), which at gamma = 90 deg is the
-   paper's R_Y(beta) R_X(alpha): in general R_L = R_z(k_u) R_Y(q1) R_X(q2) R_z(-k_u), with q1, q2
-   the joint angles that point the link's axis R_L z along the direction u of eq. (3).
-2. The link, of length L0 + Lm between the joints (Lm the LVDT reading) along u.
-3. Lower U joint. Its first axis is fixed in the link (the link frame's y axis turned by
-   `encoder.lower_axis` (k_l) about the link's axis), its second axis is fixed in the encoder
-   housing: R_H = R_L R_z(k_l) R_Y(q3) R_X(q4) R_z(-k_l), q3, q4 the joint angles that align the
-   housing's z with the platform's z' = R z.
-4. The rotary encoder, about z', between housing and platform: R = R_H R_z(phi_enc).
+Weakly identifiable by nature: the misalignment about x and y is, to first order, a turn of O
+about gravity's horizontal axes, which the chain parameters absorb in part; `incl.misalign_z`
+and `incl.cross_axis` are, to first order, gamma's own effect and a turn of O about Z. The
+identification reports them (singular values, correlations) and they can be fixed.
 
-Parameters, by extension (select with their group names; each can be fixed by name):
+Not modelled: zero offsets of the encoder (the platform's joint pattern absorbs it), link sag,
+the sliders' lead error and backlash, thermal drift, joint clearances; the sensor noise of the
+weighting is the paper model's (the extensions change it negligibly).
 
-- `ujoint`: the two axes of each U joint do not intersect.
-  `ujoint.upper` (m): distance from the upper joint's first axis to its second one, along their
-  common normal (the link's axis at home), positive towards P; the second axis is displaced by
-  it along R_z(k_u) R_Y(q1) z, the common normal turned by the first joint angle only.
-  `ujoint.lower` (m): likewise from the lower joint's first (link-side) axis to its second one,
-  along R_L R_z(k_l) R_Y(q3) z, positive towards P. The paper's L0 keeps its meaning (the
-  distance O-P at home), so the measured position is
-  P = (L0 + Lm) u + d_u (R_z(k_u) R_Y(q1) z - u) + d_l (R_L R_z(k_l) R_Y(q3) z - u).
-- `encoder`: what the encoder measures is phi_enc of item 4, not the Euler phi: they differ
-  when link and platform tilt (by terms of the order of the product of the tilts).
-  `encoder.upper_axis`, `encoder.lower_axis` (rad): k_u and k_l above. Without this extension
-  the encoder is taken to read the Euler phi (the paper); with it, at k_u = k_l = 0, the chain
-  above at its nominal axes.
-- `inclinometer`: the readings are a linear map of the angles of eq. (3):
-  alpha_m = (1 + s_a) alpha, beta_m = (1 + s_b) beta + c_b alpha, with
-  `incl.scale_alpha` (s_a), `incl.scale_beta` (s_b) the axes' scale errors and `incl.cross_beta`
-  (c_b) the second axis's sensitivity to the first (cross-axis sensitivity and a mounting
-  misalignment about the link's axis). The first axis's sensitivity to the second is, to first
-  order, the paper's gamma - 90 deg (the angle between the sensing axes) and is left to gamma.
-
-Not modelled: zero offsets of the inclinometer's axes or of the encoder (a rotation of O about
-gravity or of the platform's joint pattern: the chain parameters absorb them), the LVDT's
-non-linearity, link sag, the sliders' lead error and backlash, thermal drift; the sensor noise
-of the weighting is the paper model's (the extensions change it by a negligible amount).
-
-Derivatives are exact (`calib.forward_mode`): by L0, gamma, the extension's parameters and the
-computed pose's psi, theta, phi, all vectorised over postures.
+Derivatives are exact (`calib.forward_mode`; the pin angles' by the implicit function theorem
+at the Newton solution): by L0, gamma, the extension's parameters and the computed pose's psi,
+theta, phi, vectorised over postures.
 """
 
 from __future__ import annotations
@@ -67,22 +71,25 @@ from calib.rotation import wrap_angle
 
 GROUPS: dict[str, tuple[str, ...]] = {
     "ujoint": ("ujoint.upper", "ujoint.lower"),
-    "encoder": ("encoder.upper_axis", "encoder.lower_axis"),
-    "inclinometer": ("incl.scale_alpha", "incl.scale_beta", "incl.cross_beta"),
+    "encoder": ("encoder.lower_axis",),
+    "inclinometer": ("incl.misalign_x", "incl.misalign_y", "incl.misalign_z", "incl.cross_axis"),
+    "lvdt": ("lvdt.scale", "lvdt.cubic"),
 }
 EXTENSION_NAMES: tuple[str, ...] = tuple(n for names in GROUPS.values() for n in names)
-"""Every extension parameter, in the order of the extension vectors (length 7)."""
+"""Every extension parameter, in the order of the extension vectors."""
 N_EXTENSION = len(EXTENSION_NAMES)
 UNITS = {
     "ujoint.upper": "m",
     "ujoint.lower": "m",
-    "encoder.upper_axis": "rad",
     "encoder.lower_axis": "rad",
-    "incl.scale_alpha": "1",
-    "incl.scale_beta": "1",
-    "incl.cross_beta": "1",
+    "incl.misalign_x": "rad",
+    "incl.misalign_y": "rad",
+    "incl.misalign_z": "rad",
+    "incl.cross_axis": "1",
+    "lvdt.scale": "1",
+    "lvdt.cubic": "1",
 }
-BOUND_WIDTH = {"m": 0.02, "rad": 0.5, "1": 0.1}
+BOUND_WIDTH = {"m": 0.02, "rad": 0.15, "1": 0.1}
 """Half-widths of the bounds around the nominal (0) by unit."""
 
 _IDX = {n: i for i, n in enumerate(EXTENSION_NAMES)}
@@ -118,6 +125,11 @@ def extension_names(groups: Iterable[str]) -> tuple[str, ...]:
     return tuple(n for g, names in GROUPS.items() if g in gs for n in names)
 
 
+def active_mask(groups: Iterable[str]) -> np.ndarray:
+    """Boolean mask (N_EXTENSION,) of the parameters of the groups."""
+    return np.isin(np.array(EXTENSION_NAMES), extension_names(groups))
+
+
 def units_of(name: str) -> str:
     """'m', 'rad' or '1' (dimensionless) for an extension parameter."""
     return UNITS[name]
@@ -129,8 +141,8 @@ class DeviceErrors:
 
     e (N, 4): [x, y, z] measured (extended eq. 3) minus computed, and the encoder's reading
     minus what the model predicts it reads (wrapped); d_device (N, 4, 2) by L0, gamma;
-    d_extension (N, 4, 7) by the extension parameters (EXTENSION_NAMES order); d_pose (N, 4, 6)
-    by the computed pose X_c (x, y, z, psi, theta, phi). None when not asked for."""
+    d_extension (N, 4, N_EXTENSION) by the extension parameters (EXTENSION_NAMES order);
+    d_pose (N, 4, 6) by the computed pose X_c (x, y, z, psi, theta, phi). None when not asked."""
 
     e: np.ndarray
     d_device: np.ndarray | None = None
@@ -138,36 +150,83 @@ class DeviceErrors:
     d_pose: np.ndarray | None = None
 
 
-def _link_frame(u: list[fm.Dual], k_u: fm.Dual, zero: fm.Dual, one: fm.Dual):
-    """R_L of the upper U joint pointing its axis along u, and the offset direction
-    R_z(k_u) R_Y(q1) z of its second axis."""
-    ck, sk = fm.cos(k_u), fm.sin(k_u)
-    vx = ck * u[0] + sk * u[1]
-    vy = ck * u[1] - sk * u[0]
-    vz = u[2]
-    rxz = fm.sqrt(vx * vx + vz * vz)
-    s1, c1 = vx / rxz, vz / rxz
-    a = fm.matmul(fm.rot_y(c1, s1, zero, one), fm.rot_x(rxz, -vy, zero, one))
-    rz = fm.rot_z(ck, sk, zero, one)
-    r_l = fm.matmul(fm.matmul(rz, a), fm.transpose(rz))
-    w_u = fm.matvec(rz, [s1, zero, c1])
-    return r_l, w_u
+class _Ctx:
+    """The Duals of one evaluation: zero, one and the parameters, with K derivative columns."""
+
+    def __init__(self, n: int, k: int) -> None:
+        self.n, self.k = n, k
+        self.zero = fm.Dual.constant(np.zeros(n), k)
+        self.one = fm.Dual.constant(np.ones(n), k)
+
+    def const(self, v) -> fm.Dual:
+        return fm.Dual.constant(np.broadcast_to(np.asarray(v, float), (self.n,)).copy(), self.k)
+
+    def var(self, v, j: int) -> fm.Dual:
+        return fm.Dual.variable(np.broadcast_to(np.asarray(v, float), (self.n,)), j, self.k)
 
 
-def _lower_joint(r_l, r, k_l: fm.Dual, zero: fm.Dual, one: fm.Dual):
-    """R_H of the lower U joint (link frame r_l, platform r) and the offset direction of its
-    second axis R_L R_z(k_l) R_Y(q3) z."""
-    ck, sk = fm.cos(k_l), fm.sin(k_l)
-    rz = fm.rot_z(ck, sk, zero, one)
-    zp = [r[0][2], r[1][2], r[2][2]]
-    t = fm.matvec(fm.transpose(fm.matmul(r_l, rz)), zp)  # z' in the joint's frame
-    rxz = fm.sqrt(t[0] * t[0] + t[2] * t[2])
-    s3, c3 = t[0] / rxz, t[2] / rxz
-    b = fm.matmul(fm.rot_y(c3, s3, zero, one), fm.rot_x(rxz, -t[1], zero, one))
+def _pins(c: _Ctx, qa: fm.Dual, qb: fm.Dual, gam: fm.Dual) -> tuple[fm.Mat, list[fm.Dual]]:
+    """R_L = R_n(q_beta) R_X(q_alpha) and F1 z."""
+    n1 = [fm.cos(gam), fm.sin(gam), c.zero]
+    f1 = fm.axis_rotation(n1, fm.cos(qb), fm.sin(qb), c.zero, c.one)
+    r_l = fm.matmul(f1, fm.rot_x(fm.cos(qa), fm.sin(qa), c.zero, c.one))
+    return r_l, [f1[0][2], f1[1][2], f1[2][2]]
+
+
+def _sensed(c: _Ctx, r_l: fm.Mat, gam: fm.Dual, p: dict[str, fm.Dual]) -> list[fm.Dual]:
+    """sin of what the inclinometer's two axes read: the gravity they sense, mixed."""
+    rm = fm.rotation_vector(
+        [p["incl.misalign_x"], p["incl.misalign_y"], p["incl.misalign_z"]], c.one
+    )
+    row = [r_l[2][0], r_l[2][1], r_l[2][2]]  # Z in the link frame
+    zm = [row[0] * rm[0][j] + row[1] * rm[1][j] + row[2] * rm[2][j] for j in range(3)]
+    g_a = zm[1]
+    g_b = zm[1] * fm.cos(gam) - zm[0] * fm.sin(gam)
+    c_x = p["incl.cross_axis"]
+    return [g_a + c_x * g_b, g_b + c_x * g_a]
+
+
+def _euler(c: _Ctx, psi: fm.Dual, theta: fm.Dual, phi: fm.Dual) -> fm.Mat:
+    z, o = c.zero, c.one
+    ry = fm.rot_y(fm.cos(theta), fm.sin(theta), z, o)
+    rx = fm.rot_x(fm.cos(psi), fm.sin(psi), z, o)
+    return fm.matmul(fm.matmul(ry, rx), fm.rot_z(fm.cos(phi), fm.sin(phi), z, o))
+
+
+def _lower(c: _Ctx, r_l: fm.Mat, r: fm.Mat, k: fm.Dual) -> tuple[list[fm.Dual], fm.Mat]:
+    """The lower offset's direction R_L R_z(k) R_X(p1) z and the housing's frame R_M."""
+    rz = fm.rot_z(fm.cos(k), fm.sin(k), c.zero, c.one)
     r_lz = fm.matmul(r_l, rz)
-    r_h = fm.matmul(fm.matmul(r_lz, b), fm.transpose(rz))
-    w_l = fm.matvec(r_lz, [s3, zero, c3])
-    return r_h, w_l
+    w = fm.matvec(fm.transpose(r_lz), [r[0][2], r[1][2], r[2][2]])  # z' in pin 3's frame
+    rho = fm.sqrt(w[1] * w[1] + w[2] * w[2])
+    c1, s1 = w[2] / rho, -w[1] / rho
+    f3z = fm.matvec(r_lz, [c.zero, w[1] / rho, w[2] / rho])
+    b = fm.matmul(fm.rot_x(c1, s1, c.zero, c.one), fm.rot_y(rho, w[0], c.zero, c.one))
+    r_m = fm.matmul(fm.matmul(r_lz, b), fm.transpose(rz))
+    return f3z, r_m
+
+
+def _solve_pins(
+    gamma: float, q: np.ndarray, alpha_m: np.ndarray, beta_m: np.ndarray, tol: float = 1e-14
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pin angles (N,), (N,) whose sensed gravity gives the readings, and the inverse Jacobian
+    (N, 2, 2) of the sensed sines by the pin angles there (Newton from the readings)."""
+    n = len(alpha_m)
+    c = _Ctx(n, 2)
+    p = {name: c.const(q[i]) for i, name in enumerate(EXTENSION_NAMES)}
+    gam = c.const(gamma)
+    target = np.stack([np.sin(alpha_m), np.sin(beta_m)], axis=1)
+    qa, qb = np.array(alpha_m, float), np.array(beta_m, float)
+    for _ in range(30):
+        r_l, _ = _pins(c, c.var(qa, 0), c.var(qb, 1), gam)
+        v, jac = fm.stack(_sensed(c, r_l, gam, p))
+        jinv = np.linalg.inv(jac)
+        step = -np.einsum("nij,nj->ni", jinv, v - target)
+        qa, qb = qa + step[:, 0], qb + step[:, 1]
+        if np.max(np.abs(step), initial=0.0) < tol:
+            break
+    r_l, _ = _pins(c, c.var(qa, 0), c.var(qb, 1), gam)
+    return qa, qb, np.linalg.inv(fm.stack(_sensed(c, r_l, gam, p))[1])
 
 
 def _model(
@@ -179,40 +238,51 @@ def _model(
     beta_m: np.ndarray,
     poses: np.ndarray,
     groups: tuple[str, ...],
+    lvdt_range: float,
 ) -> tuple[list[fm.Dual], fm.Dual]:
     """The measured position (3 Duals) and the predicted encoder reading (a Dual)."""
     n = len(lvdt)
-    var = lambda v, k: fm.Dual.variable(np.broadcast_to(np.asarray(v, float), (n,)), k, _N_VARS)  # noqa: E731
-    zero = fm.Dual.constant(np.zeros(n), _N_VARS)
-    one = fm.Dual.constant(np.ones(n), _N_VARS)
-    L0d, gam = var(L0, 0), var(gamma, 1)
-    psi, theta, phi = var(poses[:, 3], 2), var(poses[:, 4], 3), var(poses[:, 5], 4)
-    p = {name: var(q[i], 5 + i) for i, name in enumerate(EXTENSION_NAMES)}
-    alpha = (zero + alpha_m) / (1.0 + p["incl.scale_alpha"])
-    beta = (beta_m - p["incl.cross_beta"] * alpha) / (1.0 + p["incl.scale_beta"])
-    sa, ca, sb, cb = fm.sin(alpha), fm.cos(alpha), fm.sin(beta), fm.cos(beta)
-    sg, cg = fm.sin(gam), fm.cos(gam)
-    u = [
-        sg * sb * ca - sg * cg * sa * (1.0 - cb),
-        cg * cg * sa - sa - sa * cb * cg * cg - cg * sb * ca,
-        cb * ca - cg * sb * sa,
-    ]
-    length = L0d + lvdt
-    pos = [length * ui for ui in u]
+    q = np.where(active_mask(groups), q, 0.0)
+    c = _Ctx(n, _N_VARS)
+    L0d, gam = c.var(L0, 0), c.var(gamma, 1)
+    psi, theta, phi = c.var(poses[:, 3], 2), c.var(poses[:, 4], 3), c.var(poses[:, 5], 4)
+    p = {name: c.var(q[i], 5 + i) for i, name in enumerate(EXTENSION_NAMES)}
+    x = c.const(lvdt)
+    if "lvdt" in groups:
+        x = x * (1.0 + p["lvdt.scale"]) + p["lvdt.cubic"] * (lvdt**3 / lvdt_range**2)
+    length = L0d + x
+    if not {"ujoint", "encoder", "inclinometer"} & set(groups):
+        a, b = c.const(alpha_m), c.const(beta_m)
+        sa, ca, sb, cb = fm.sin(a), fm.cos(a), fm.sin(b), fm.cos(b)
+        sg, cg = fm.sin(gam), fm.cos(gam)
+        u = [
+            sg * sb * ca - sg * cg * sa * (1.0 - cb),
+            cg * cg * sa - sa - sa * cb * cg * cg - cg * sb * ca,
+            cb * ca - cg * sb * sa,
+        ]
+        return [length * ui for ui in u], phi
+    if "inclinometer" in groups:
+        qa0, qb0, jinv = _solve_pins(gamma, q, alpha_m, beta_m)
+        # one Newton step with every variable: the pin angles' exact first derivatives
+        r_l0, _ = _pins(c, c.const(qa0), c.const(qb0), gam)
+        f = _sensed(c, r_l0, gam, p)
+        f = [f[0] - np.sin(alpha_m), f[1] - np.sin(beta_m)]
+        qa = qa0 - (f[0] * jinv[:, 0, 0] + f[1] * jinv[:, 0, 1])
+        qb = qb0 - (f[0] * jinv[:, 1, 0] + f[1] * jinv[:, 1, 1])
+        qa.v, qb.v = qa0, qb0
+    else:
+        qa, qb = c.const(alpha_m), c.const(beta_m)
+    r_l, f1z = _pins(c, qa, qb, gam)
+    pos = [length * r_l[i][2] for i in range(3)]
     phi_pred = phi
     if "ujoint" in groups or "encoder" in groups:
-        r_l, w_u = _link_frame(u, p["encoder.upper_axis"], zero, one)
-        c, s = fm.cos, fm.sin
-        r = fm.matmul(
-            fm.matmul(fm.rot_y(c(theta), s(theta), zero, one), fm.rot_x(c(psi), s(psi), zero, one)),
-            fm.rot_z(c(phi), s(phi), zero, one),
-        )
-        r_h, w_l = _lower_joint(r_l, r, p["encoder.lower_axis"], zero, one)
+        r = _euler(c, psi, theta, phi)
+        f3z, r_m = _lower(c, r_l, r, p["encoder.lower_axis"])
         if "ujoint" in groups:
             d_u, d_l = p["ujoint.upper"], p["ujoint.lower"]
-            pos = [pos[i] + d_u * (w_u[i] - u[i]) + d_l * (w_l[i] - u[i]) for i in range(3)]
+            pos = [pos[i] + d_u * f1z[i] + d_l * f3z[i] for i in range(3)]
         if "encoder" in groups:
-            m = fm.matmul(fm.transpose(r_h), r)
+            m = fm.matmul(fm.transpose(r_m), r)
             phi_pred = fm.arctan2(m[1][0], m[0][0])
     return pos, phi_pred
 
@@ -225,13 +295,16 @@ def device_errors(
     poses: np.ndarray,
     groups: tuple[str, ...],
     *,
+    lvdt_range: float,
     jac: bool = True,
 ) -> DeviceErrors:
     """Pose errors (eq. 4 under the extended model) of measurements m against the computed poses
-    (N, 6), with device parameters L0, gamma and extension vector q (7,); groups not in `groups`
-    are left out of the model whatever q holds."""
+    (N, 6), with device parameters L0, gamma, the nominal geometry's `lvdt_range` and extension
+    vector q (N_EXTENSION,); groups not in `groups` are left out whatever q holds."""
     poses = np.atleast_2d(np.asarray(poses, dtype=float))
-    pos, phi_pred = _model(L0, gamma, q, m.lvdt, m.alpha, m.beta, poses, groups)
+    pos, phi_pred = _model(
+        L0, gamma, np.asarray(q, float), m.lvdt, m.alpha, m.beta, poses, groups, lvdt_range
+    )
     xm, dxm = fm.stack(pos)
     e = np.column_stack([xm - poses[:, :3], wrap_angle(m.phi - phi_pred.v)])
     if not jac:
@@ -249,26 +322,52 @@ def extended_readings(
     poses: np.ndarray,
     groups: tuple[str, ...] = tuple(GROUPS),
     *,
+    lvdt_range: float | None = None,
     tol: float = 1e-14,
     max_iter: int = 50,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The readings (lvdt, alpha_m, beta_m, phi_m), each (N,), that the extended device gives at
-    the true poses (N, 6): the inverse of `device_errors` (errors exactly zero), by fixed-point
-    iteration on the position eq. (3) is asked to reach. Raises ValueError if it does not
-    converge."""
+    the true poses (N, 6) of geometry g: the inverse of `device_errors` (errors zero to
+    rounding). `lvdt_range` defaults to g's. Raises ValueError if it does not converge."""
     poses = np.atleast_2d(np.asarray(poses, dtype=float))
-    q = np.asarray(q, dtype=float)
+    q = np.where(active_mask(groups), np.asarray(q, dtype=float), 0.0)
+    rng_ = g.lvdt_range if lvdt_range is None else lvdt_range
+    n = len(poses)
+    c = _Ctx(n, 0)
+    p = {name: c.const(q[i]) for i, name in enumerate(EXTENSION_NAMES)}
+    gam = c.const(g.gamma)
+    r = _euler(c, c.const(poses[:, 3]), c.const(poses[:, 4]), c.const(poses[:, 5]))
     target = poses[:, :3].copy()
-    aim = target.copy()
-    s_a, s_b, c_b = (q[_IDX[k]] for k in ("incl.scale_alpha", "incl.scale_beta", "incl.cross_beta"))
     for _ in range(max_iter):
-        lvdt, alpha, beta = device_readings(g, aim)
-        alpha_m = (1.0 + s_a) * alpha
-        beta_m = (1.0 + s_b) * beta + c_b * alpha
-        pos, phi_pred = _model(g.L0, g.gamma, q, lvdt, alpha_m, beta_m, poses, groups)
-        xm = np.stack([p.v for p in pos], axis=1)
-        miss = xm - target
-        if np.max(np.abs(miss), initial=0.0) < tol:
-            return lvdt, alpha_m, beta_m, wrap_angle(phi_pred.v)
-        aim = aim - miss
-    raise ValueError("the extended device's readings did not converge")
+        x, qa, qb = device_readings(g, target)
+        r_l, f1z = _pins(c, c.const(qa), c.const(qb), gam)
+        f3z, r_m = _lower(c, r_l, r, p["encoder.lower_axis"])
+        off = np.zeros((n, 3))
+        if "ujoint" in groups:
+            off = q[_IDX["ujoint.upper"]] * fm.stack(f1z)[0]
+            off = off + q[_IDX["ujoint.lower"]] * fm.stack(f3z)[0]
+        new = poses[:, :3] - off
+        done = np.max(np.abs(new - target), initial=0.0) < tol
+        target = new
+        if done:
+            break
+    else:
+        raise ValueError("the extended device's readings did not converge")
+    x, qa, qb = device_readings(g, target)
+    r_l, _ = _pins(c, c.const(qa), c.const(qb), gam)
+    _, r_m = _lower(c, r_l, r, p["encoder.lower_axis"])
+    if "inclinometer" in groups:
+        sa, sb = fm.stack(_sensed(c, r_l, gam, p))[0].T
+        alpha_m, beta_m = np.arcsin(sa), np.arcsin(sb)
+    else:
+        alpha_m, beta_m = qa, qb
+    m = x
+    if "lvdt" in groups:
+        s, k = q[_IDX["lvdt.scale"]], q[_IDX["lvdt.cubic"]]
+        for _ in range(20):  # x = (1 + s) m + k m^3 / R^2 for m
+            m = m - ((1 + s) * m + k * m**3 / rng_**2 - x) / ((1 + s) + 3 * k * m**2 / rng_**2)
+    phi = poses[:, 5]
+    if "encoder" in groups:
+        mm = fm.matmul(fm.transpose(r_m), r)
+        phi = np.arctan2(mm[1][0].v, mm[0][0].v)
+    return m, alpha_m, beta_m, wrap_angle(phi)

@@ -30,6 +30,7 @@ from calib.extension import (
     BOUND_WIDTH,
     EXTENSION_NAMES,
     N_EXTENSION,
+    active_mask,
     device_errors,
     extension_names,
     units_of,
@@ -119,7 +120,16 @@ class ExtendedFkProblem(ident_mod._FkProblem):
         return self.split(x)[0]
 
     def _errors(self, g: Geometry, q: np.ndarray, poses: np.ndarray, jac: bool):
-        return device_errors(g.L0, g.gamma, q, self.m, poses, self.groups, jac=jac)
+        return device_errors(
+            g.L0,
+            g.gamma,
+            q,
+            self.m,
+            poses,
+            self.groups,
+            lvdt_range=self.space.reference.lvdt_range,
+            jac=jac,
+        )
 
     def _state(self, x: np.ndarray) -> tuple[Geometry, np.ndarray, np.ndarray] | None:
         hit = self.cache.get(x)
@@ -204,7 +214,7 @@ def identify_extended(
     fixed56, qfixed = split_fixed(opt.fixed, groups)
     free = ~fixed56
     qfree = ~qfixed
-    active = np.isin(np.array(EXTENSION_NAMES), extension_names(groups))
+    active = active_mask(groups)
     q0 = np.zeros(N_EXTENSION)
     nf, nq = int(free.sum()), int(qfree.sum())
     if nf + nq == 0:
@@ -377,16 +387,24 @@ def _solve(opt: ident_mod.IdentifyOptions, make):
 
 
 def extended_pose_errors(
-    g: Geometry, q: np.ndarray, groups: tuple[str, ...], m: Measurements
+    g: Geometry,
+    q: np.ndarray,
+    groups: tuple[str, ...],
+    m: Measurements,
+    lvdt_range: float | None = None,
 ) -> np.ndarray:
-    """Pose errors (N, 4) of m under the extended model (geometry g, extension vector q),
-    NaN where forward kinematics fails."""
+    """Pose errors (N, 4) of m under the extended model (geometry g, extension vector q; the
+    LVDT's range of the nominal geometry, default g's), NaN where forward kinematics fails."""
+    lvdt_range = g.lvdt_range if lvdt_range is None else lvdt_range
     guess = m.pose_cmd if m.pose_cmd is not None else np.tile([0, 0, g.L0, 0, 0, 0], (len(m), 1))
     fk = forward_kinematics(g, m.joints, guess)
     e = np.full((len(m), 4), np.nan)
     ok = fk.converged
     if np.any(ok):
-        e[ok] = device_errors(g.L0, g.gamma, q, m.subset(ok), fk.poses[ok], groups, jac=False).e
+        sub = m.subset(ok)
+        e[ok] = device_errors(
+            g.L0, g.gamma, q, sub, fk.poses[ok], groups, lvdt_range=lvdt_range, jac=False
+        ).e
     return e
 
 
@@ -396,7 +414,7 @@ def extended_compare(
     """Table I figures of m under the extended model: `before` with the extension at its nominal
     (0), `after` with the identified extension (rows where FK fails for either are left out)."""
     eb = extended_pose_errors(before, np.zeros(N_EXTENSION), estimate.groups, m)
-    ea = extended_pose_errors(after, estimate.value, estimate.groups, m)
+    ea = extended_pose_errors(after, estimate.value, estimate.groups, m, before.lvdt_range)
     ok = np.all(np.isfinite(eb), axis=1) & np.all(np.isfinite(ea), axis=1)
     return Comparison(
         error_statistics(eb[ok]), error_statistics(ea[ok]), eb[ok], ea[ok], int(np.sum(~ok))

@@ -137,6 +137,32 @@ def rot_z(c: Dual, s: Dual, zero: Dual, one: Dual) -> Mat:
     return [[c, -s, zero], [s, c, zero], [zero, zero, one]]
 
 
+def axis_rotation(k: Sequence[Dual], c: Dual, s: Dual, zero: Dual, one: Dual) -> Mat:
+    """Rotation about the unit axis k (3 Duals) from the angle's cosine and sine (Rodrigues)."""
+    v = 1.0 - c
+    return [
+        [c + v * k[0] * k[0], v * k[0] * k[1] - s * k[2], v * k[0] * k[2] + s * k[1]],
+        [v * k[1] * k[0] + s * k[2], c + v * k[1] * k[1], v * k[1] * k[2] - s * k[0]],
+        [v * k[2] * k[0] - s * k[1], v * k[2] * k[1] + s * k[0], c + v * k[2] * k[2]],
+    ]
+
+
+def rotation_vector(r: Sequence[Dual], one: Dual) -> Mat:
+    """The rotation exp([r]x) of a small rotation vector r (3 Duals, |r| below 0.2 rad):
+    I + A [r]x + B [r]x^2 with A = sin t / t, B = (1 - cos t) / t^2 by their series in t^2
+    (truncation below 1e-12), so that it and its derivatives are exact at r = 0 too."""
+    t2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
+    a = 1.0 - t2 * (1.0 / 6 - t2 * (1.0 / 120 - t2 * (1.0 / 5040 - t2 / 362880)))
+    b = 0.5 - t2 * (1.0 / 24 - t2 * (1.0 / 720 - t2 * (1.0 / 40320 - t2 / 3628800)))
+    x, y, z = r
+    k = [[one * 0.0, -z, y], [z, one * 0.0, -x], [-y, x, one * 0.0]]
+    k2 = matmul(k, k)
+    return [
+        [(one if i == j else one * 0.0) + a * k[i][j] + b * k2[i][j] for j in range(3)]
+        for i in range(3)
+    ]
+
+
 def stack(xs: Sequence[Dual]) -> tuple[np.ndarray, np.ndarray]:
     """Values (N, n) and derivatives (N, n, K) of a sequence of Duals."""
     return np.stack([x.v for x in xs], axis=1), np.stack([x.d for x in xs], axis=1)

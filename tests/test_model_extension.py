@@ -29,14 +29,35 @@ from calib.kinematics import pose_jacobian
 from calib.measurements import Measurements, SensorNoise
 from calib.model import pose_error_whitening, pose_errors
 from calib.parameters import ParameterSpace
-from calib.workspace import sample_postures
+from calib.workspace import Workspace, sample_postures
 from sim_devices.truth import ErrorModel, true_geometry
 from tests.conftest import EXAMPLE, RIGS
 
 ALL = tuple(GROUPS)
-# a device with offsets of a millimetre or two, U-joint axes turned by a few degrees, and
-# inclinometer terms of a few parts per thousand
-TRUE_Q = np.array([1.0e-3, -1.5e-3, 0.03, -0.05, 3e-3, -2e-3, 4e-3])
+
+
+def qvec(**values: float) -> np.ndarray:
+    """An extension vector from name=value pairs (dots as double underscores)."""
+    q = np.zeros(N_EXTENSION)
+    for name, v in values.items():
+        q[EXTENSION_NAMES.index(name.replace("__", "."))] = v
+    return q
+
+
+# a device with offsets of tenths of a millimetre, pin 3 turned by a few tenths of a degree, an
+# inclinometer turned by tenths of a degree with cross-axis terms of a few parts per thousand,
+# and an LVDT 0.6 % off its data sheet's scale
+TRUE_Q = qvec(
+    ujoint__upper=0.3e-3,
+    ujoint__lower=-0.2e-3,
+    encoder__lower_axis=0.005,
+    incl__misalign_x=0.002,
+    incl__misalign_y=-0.0015,
+    incl__misalign_z=0.004,
+    incl__cross_axis=0.003,
+    lvdt__scale=0.006,
+    lvdt__cubic=-0.006,
+)
 
 
 def central(f, x: np.ndarray, h: float) -> np.ndarray:
@@ -48,11 +69,11 @@ def central(f, x: np.ndarray, h: float) -> np.ndarray:
     return np.stack(cols, axis=-1)
 
 
-def campaign(g, truth, q, n: int, rng: np.random.Generator) -> Measurements:
+def campaign(g, truth, q, n: int, rng: np.random.Generator, ws=None) -> Measurements:
     """n postures measured on `truth` by the extended device q: servo control error 15 um, then
     the sensor table's noise on every reading (sliders 2 um, LVDT 3 um, inclinations 10 urad,
     encoder 14 urad)."""
-    x = sample_postures(g, n, rng)
+    x = sample_postures(g, n, rng, ws)
     lam = inverse_kinematics(g, x) + rng.normal(0, 15e-6, (n, 6))
     fk = forward_kinematics(truth, lam, x)
     ok = fk.converged
@@ -81,10 +102,11 @@ def test_device_error_derivatives_match_central_differences(rig) -> None:
     lvdt, alpha, beta, phi = extended_readings(rig, TRUE_Q, x)
     m = Measurements(inverse_kinematics(rig, x), lvdt, alpha, beta, phi + 1e-3, x)
     q = TRUE_Q * 1.3
-    de = device_errors(rig.L0, rig.gamma, q, m, x, ALL)
+    R = rig.lvdt_range
+    de = device_errors(rig.L0, rig.gamma, q, m, x, ALL, lvdt_range=R)
 
     def e(L0, gamma, qq, poses, mm=m):
-        return device_errors(L0, gamma, qq, mm, poses, ALL, jac=False).e
+        return device_errors(L0, gamma, qq, mm, poses, ALL, lvdt_range=R, jac=False).e
 
     num_q = central(lambda qq: e(rig.L0, rig.gamma, qq, x), q, 1e-6)
     np.testing.assert_allclose(de.d_extension, num_q, rtol=1e-6, atol=1e-9)
@@ -114,7 +136,8 @@ def test_problem_jacobian_matches_central_differences() -> None:
     problem = ExtendedFkProblem(
         space, m, p0, free, np.zeros(N_EXTENSION), qfree, ALL, poses0, W, SensorNoise()
     )
-    x = np.concatenate([space.to_vector(truth), TRUE_Q * 0.7]) + rng.normal(0, 1e-4, 63)
+    x = np.concatenate([space.to_vector(truth), TRUE_Q * 0.7])
+    x = x + rng.normal(0, 1e-4, x.size)
     J = problem.jac(x)
     num = central(problem.fun, x, 1e-7)
     scale = np.abs(num).max(axis=0) + 1e-300
@@ -127,23 +150,31 @@ def test_nominal_extension_is_the_paper_model() -> None:
     truth = true_geometry(g, ErrorModel(), rng)
     m = campaign(g, truth, np.zeros(N_EXTENSION), 20, rng)
     e_paper, fk = pose_errors(g, m)
-    for groups in ((), ("ujoint", "inclinometer")):
-        e = device_errors(g.L0, g.gamma, np.zeros(N_EXTENSION), m, fk.poses, groups).e
+    for groups in ((), ("ujoint", "lvdt"), ("ujoint", "encoder", "lvdt")):
+        e = device_errors(
+            g.L0, g.gamma, np.zeros(N_EXTENSION), m, fk.poses, groups, lvdt_range=g.lvdt_range
+        ).e
+        if "encoder" in groups:  # the encoder reads what the chain's housing sets
+            e, e_paper = e[:, :3], e_paper[:, :3]
         np.testing.assert_allclose(e, e_paper, rtol=0, atol=1e-14)
-    # the encoder read across the lower U joint is the Euler phi while the link hangs plumb
-    poses = np.tile([0.0, 0.0, g.L0, 0.02, -0.03, 0.1], (3, 1))
-    phi = extended_readings(g, np.zeros(N_EXTENSION), poses)[3]
+    # the encoder reads the Euler phi while link and platform are level, and departs from it
+    # as they tilt
+    level = np.tile([0.0, 0.0, g.L0, 0.0, 0.0, 0.1], (3, 1))
+    phi = extended_readings(g, np.zeros(N_EXTENSION), level)[3]
     np.testing.assert_allclose(phi, 0.1, atol=1e-14)
-    tilted = poses + [0.05, 0.04, 0, 0, 0, 0]
-    phi_t = extended_readings(g, np.zeros(N_EXTENSION), tilted)[3]
-    assert np.all(np.abs(phi_t - 0.1) > 1e-4)  # coupling grows with the link's tilt
+    spin = []
+    for tilt in (0.01, 0.02, 0.04):
+        tilted = level + [tilt * g.L0, tilt * g.L0, 0, tilt, -tilt, 0]
+        spin.append(np.abs(extended_readings(g, np.zeros(N_EXTENSION), tilted)[3] - 0.1)[0])
+    assert 1e-5 < spin[0] < spin[1] < spin[2]
+    assert spin[2] / spin[1] == pytest.approx(4, rel=0.1)  # second order in the tilts
 
 
 def test_extended_readings_invert_the_model(rig) -> None:
     x = sample_postures(rig, 30, np.random.default_rng(9))
     lvdt, alpha, beta, phi = extended_readings(rig, TRUE_Q, x)
     m = Measurements(np.zeros((30, 6)), lvdt, alpha, beta, phi)
-    e = device_errors(rig.L0, rig.gamma, TRUE_Q, m, x, ALL, jac=False).e
+    e = device_errors(rig.L0, rig.gamma, TRUE_Q, m, x, ALL, lvdt_range=rig.lvdt_range, jac=False).e
     assert np.max(np.abs(e)) < 1e-13
 
 
@@ -180,24 +211,24 @@ def test_recovers_known_extension_within_four_sigma(rig_name: str, seed: int) ->
 
 
 def test_fixed_and_weak_extension_parameters() -> None:
+    """A campaign that hardly tilts link or platform: the inclinometer's cross-axis term then
+    acts as gamma does; it is reported weak, and fixing it leaves a well-posed problem."""
     g = RIGS["default"]()
     rng = np.random.default_rng(4)
     truth = true_geometry(g, ErrorModel(), rng)
-    q = TRUE_Q.copy()
-    q[EXTENSION_NAMES.index("incl.cross_beta")] = 0.0
-    m = campaign(g, truth, q, 120, rng)
+    m = campaign(g, truth, TRUE_Q, 120, rng, Workspace(tilt_limit_deg=1.0, platform_tilt_deg=0.5))
     r = identify(g, m, IdentifyOptions(extension=ALL))
     x = r.extension
-    # the second axis's cross-axis term is nearly a turn of the frame about gravity, which the
-    # chain parameters and gamma also give: reported weak (strongly correlated)
-    assert "incl.cross_beta" in x.weak
-    assert any("incl.cross_beta" in (a, b) for a, b, _ in x.correlated(0.95))
-    r2 = identify(g, m, IdentifyOptions(extension=ALL, fixed=("incl.cross_beta",)))
+    weak = set(x.weak)
+    assert "incl.cross_axis" in weak
+    assert any(a == "incl.cross_axis" for a, _, _ in x.correlated(0.99))
+    r2 = identify(g, m, IdentifyOptions(extension=ALL, fixed=tuple(sorted(weak))))
     x2 = r2.extension
-    k = EXTENSION_NAMES.index("incl.cross_beta")
-    assert not x2.free[k] and x2.value[k] == 0.0 and np.isnan(x2.std[k])
-    assert "incl.cross_beta" not in x2.weak and "incl.cross_beta" not in r2.identifiability.weak
-    assert np.all(np.abs((x2.value - q) / x2.std)[x2.free] < 4)
+    for name in weak:
+        k = EXTENSION_NAMES.index(name)
+        assert not x2.free[k] and x2.value[k] == 0.0 and np.isnan(x2.std[k])
+    assert not set(x2.weak) & weak
+    assert r2.identifiability.n_free == r.identifiability.n_free - len(weak)
     # only the selected groups are in the model
     r3 = identify(g, m, IdentifyOptions(extension=("ujoint",)))
     assert r3.extension.active.sum() == 2 and r3.extension.free.sum() == 2
@@ -222,28 +253,22 @@ def test_cli_model_extension(tmp_path: Path) -> None:
         "identify",
         str(run),
         "--model-extension",
-        "ujoint,inclinometer",
+        "lvdt,ujoint",
         "--fix",
-        "incl.cross_beta",
+        "lvdt.cubic",
         "--holdout",
         "0.25",
         "--json",
         str(out),
     )
     assert r.returncode == 0, r.stderr
-    assert "Model extension (ujoint, inclinometer)" in r.stdout
+    assert "Model extension (ujoint, lvdt)" in r.stdout
     doc = json.loads(out.read_text())
     ext = doc["model_extension"]
-    assert ext["groups"] == ["ujoint", "inclinometer"]
-    assert set(ext["parameters"]) == {
-        "ujoint.upper",
-        "ujoint.lower",
-        "incl.scale_alpha",
-        "incl.scale_beta",
-        "incl.cross_beta",
-    }
-    assert ext["parameters"]["incl.cross_beta"]["free"] is False
-    assert ext["parameters"]["incl.cross_beta"]["std"] is None
+    assert ext["groups"] == ["ujoint", "lvdt"]
+    assert set(ext["parameters"]) == {"ujoint.upper", "ujoint.lower", "lvdt.scale", "lvdt.cubic"}
+    assert ext["parameters"]["lvdt.cubic"]["free"] is False
+    assert ext["parameters"]["lvdt.cubic"]["std"] is None
     assert ext["parameters"]["ujoint.lower"]["unit"] == "m"
     assert len(doc["parameters"]) == 56  # the paper's table keeps its shape
     # the simulated rig of the paper's model: the extension finds nothing beyond noise
