@@ -123,7 +123,7 @@ def test_seeds_depend_on_grid_coordinates_only(study_file: Path) -> None:
     same_rig = [c for c in grid if c.replicate == 0]
     assert len({seeds[c.coords].truth for c in same_rig}) == 1
     assert len({seeds[c.coords].holdout_plan for c in same_rig}) == 1
-    assert len({seeds[c.coords].noise for c in grid}) == len(grid)
+    assert len({seeds[c.coords].noise for c in grid}) == len(grid)  # one error setting
     assert cell_seeds(8, a) != cell_seeds(7, a)
 
 
@@ -416,6 +416,16 @@ GOOD_GRID = '[grid]\nrigs = ["rig.toml"]\npostures = [20]\n'
         ),
         (GOOD_GRID + "[study]\nseed = -1\n", "study.seed", "greater than or equal to 0"),
         (GOOD_GRID + "[workspace]\ntilt_limit_deg = 0\n", "workspace.tilt_limit_deg", "greater"),
+        (
+            GOOD_GRID + "model_extensions = ['none', 'ujoint,gears']\n",
+            "grid.model_extensions[2]",
+            "gears",
+        ),
+        (
+            GOOD_GRID + "model_extensions = ['all']\n[identify]\nmethod = 'ik-residual'\n",
+            "grid.model_extensions",
+            "needs identify.method = 'fk'",
+        ),
         ("[grid\n", "", "TOML"),
     ],
 )
@@ -446,3 +456,27 @@ def test_a_missing_study_file_and_bad_options(
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and says in err, err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["rig.toml", "s.toml"]
+
+
+def test_error_settings_and_model_extensions_reach_the_simulator_and_identifier(
+    tmp_path: Path,
+) -> None:
+    shutil.copy(EXAMPLE, tmp_path / "rig.toml")
+    path = tmp_path / "ext.toml"
+    path.write_text(
+        '[study]\nholdout_postures = 20\n[grid]\nrigs = ["rig.toml"]\npostures = [40]\n'
+        'errors = ["table1", "paper only encoder_coupling"]\n'
+        'model_extensions = ["none", "encoder"]\n'
+    )
+    study = load_study(path)
+    shared = shared_settings(study)
+    rows = {(c.errors, c.model_extension): run_cell(c, shared) for c in cells(study)}
+    plain, coupled = rows["table1", "none"], rows["paper only encoder_coupling", "none"]
+    extended = rows["paper only encoder_coupling", "encoder"]
+    assert plain["status"] == extended["status"] == "ok", rows
+    # the same true rig and postures: the coupling turns phi only
+    assert plain["holdout_before_x_mm"] == pytest.approx(coupled["holdout_before_x_mm"], rel=1e-6)
+    assert coupled["holdout_after_phi_deg"] > 3 * plain["holdout_after_phi_deg"]
+    assert (extended["n_free"], coupled["n_free"]) == (57, 56)
+    assert extended["n_valid"] == coupled["n_valid"]  # the same campaign, identified twice
+    assert extended["holdout_after_phi_deg"] < coupled["holdout_after_phi_deg"]

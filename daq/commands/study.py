@@ -158,12 +158,24 @@ def _print_answer(console: Any, table: list[dict[str, Any]]) -> None:
     from rich.table import Table
 
     t = Table(title="hold-out position RMS after calibration, mm (median, upper quartile)")
-    for col in ("rig", "errors", "noise", "strategy", "postures", "calibrated", "median", "q75"):
-        t.add_column(col, justify="left" if col in ("rig", "errors", "strategy") else "right")
+    cols = (
+        "rig",
+        "errors",
+        "model",
+        "noise",
+        "strategy",
+        "postures",
+        "calibrated",
+        "median",
+        "q75",
+    )
+    for col in cols:
+        t.add_column(col, justify="left" if col in cols[:3] + ("strategy",) else "right")
     for r in table:
         t.add_row(
             r["rig"],
             r["errors"],
+            r["model_extension"],
             f"{r['noise']:g}",
             r["strategy"],
             str(r["postures"]),

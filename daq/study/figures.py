@@ -2,9 +2,10 @@
 
 - `holdout_rms.png`: the hold-out position RMS after calibration against the posture count, one
   line a strategy (median over the replicates, the band between the quartiles), one panel for
-  each combination of rig, error preset and noise level;
-- `error_sources.png`: the effect of each error source: for each of the error preset, the noise
-  level and the rig (those the grid varies; the preset alone when it varies none), the hold-out
+  each combination of rig, error setting, model extension and noise level;
+- `error_sources.png`: the effect of each error source: for each of the error setting, the model
+  extension, the noise level and the rig (those the grid varies; the error setting alone when it
+  varies none), the hold-out
   position RMS before and after calibration for each of its values (median over the other
   dimensions' cells at the grid's largest posture count).
 
@@ -16,6 +17,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -27,6 +29,8 @@ HOLDOUT_FIGURE = "holdout_rms.png"
 SOURCES_FIGURE = "error_sources.png"
 FILE_NAMES = (HOLDOUT_FIGURE, SOURCES_FIGURE)
 MAX_PANELS = 12
+PANEL_KEYS = ("rig", "errors", "model_extension", "noise")
+SOURCE_KEYS = ("errors", "model_extension", "noise", "rig")
 
 
 def _ok(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -47,18 +51,18 @@ def _values(rows: Sequence[dict[str, Any]], key: str) -> list[Any]:
 
 def holdout_figure(rows: Sequence[dict[str, Any]]) -> bytes:
     """PNG of the hold-out RMS against the posture count, by strategy (see the module)."""
-    panels = list(
-        itertools.product(_values(rows, "rig"), _values(rows, "errors"), _values(rows, "noise"))
-    )[:MAX_PANELS]
+    panels = list(itertools.product(*(_values(rows, k) for k in PANEL_KEYS)))[:MAX_PANELS]
     ok = _ok(rows)
     n_cols = min(3, len(panels))
     n_rows = math.ceil(len(panels) / n_cols)
 
     def draw(fig: Figure) -> None:
-        for i, (rig, errors, noise) in enumerate(panels):
+        for i, panel in enumerate(panels):
+            rig, errors, extension, noise = panel
             ax = fig.add_subplot(n_rows, n_cols, i + 1)
-            ax.set_title(f"{rig}, errors {errors}, noise x{noise:g}")
-            mine = [r for r in ok if (r["rig"], r["errors"], r["noise"]) == (rig, errors, noise)]
+            model = "paper's model" if extension == "none" else f"+{extension}"
+            ax.set_title(f"{Path(rig).stem}, {errors}, {model}, noise x{noise:g}", fontsize=8)
+            mine = [r for r in ok if tuple(r[k] for k in PANEL_KEYS) == panel]
             if not mine:
                 ax.text(0.5, 0.5, "no calibration", ha="center", transform=ax.transAxes)
                 continue
@@ -90,7 +94,7 @@ def holdout_figure(rows: Sequence[dict[str, Any]]) -> bytes:
 
 def sources_figure(rows: Sequence[dict[str, Any]]) -> bytes:
     """PNG of the hold-out RMS before and after by error source (see the module)."""
-    dims = [d for d in ("errors", "noise", "rig") if len(_values(rows, d)) > 1] or ["errors"]
+    dims = [d for d in SOURCE_KEYS if len(_values(rows, d)) > 1] or ["errors"]
     ok = _ok(rows)
     top = max((r["postures"] for r in ok), default=None)
     at_top = [r for r in ok if r["postures"] == top]
@@ -113,13 +117,18 @@ def sources_figure(rows: Sequence[dict[str, Any]]) -> bytes:
                     for v in values
                 ]
                 ax.bar(x + shift, med, width=0.4, color=colour, label=label)
-            ax.set_xticks(x, [str(v) for v in values])
+            ax.set_xticks(x, [_label(v) for v in values], fontsize=7)
             ax.set_yscale("log")
             if i == 0:
                 ax.set_ylabel("hold-out position RMS, mm")
             ax.legend()
 
     return render(3.6, draw, left_in=1.0, wspace=0.3)
+
+
+def _label(v: Any) -> str:
+    text = Path(v).stem if isinstance(v, str) and v.endswith(".toml") else str(v)
+    return text.replace(" without ", "\nwithout ").replace(" only ", "\nonly ")
 
 
 def figures(rows: Sequence[dict[str, Any]]) -> dict[str, bytes]:

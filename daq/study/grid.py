@@ -1,18 +1,22 @@
 """The cells of a study's grid, in grid order, and the seeds of each cell.
 
-The grid crosses rigs, error presets, strategies, posture counts, noise levels and replicates, in
-this order (the last varies fastest); a cell's `index` is its place in that order, and the table
-is sorted by it. A cell's coordinates are its indices along each dimension.
+The grid crosses rigs, error settings, model extensions, strategies, posture counts, noise levels
+and replicates, in this order (the last varies fastest); a cell's `index` is its place in that
+order, and the table is sorted by it. A cell's coordinates are its indices along each dimension.
 
 Seeds derive from the study's seed and the coordinates that each random draw depends on
-(`numpy.random.SeedSequence`), never from the order in which cells happen to run:
+(`numpy.random.SeedSequence`), never from the order in which cells happen to run. A replicate is
+one draw of everything random, shared by every setting of the other dimensions, so that they are
+compared on the same rig and the same noise (a paired comparison):
 
-- the true rig: rig, error preset, replicate; so every strategy, posture count and noise level
-  of a replicate calibrates the same true rig (a paired comparison);
-- the hold-out postures: rig, replicate; their measurement noise: rig, error preset, noise,
-  replicate;
+- the true rig's geometric errors: rig, replicate (error settings with the same geometric errors,
+  such as `table1` and `paper`, differ only in their effects);
+- the hold-out postures: rig, replicate; their measurement noise: rig, noise level, replicate;
 - the plan (the strategy's random draws): rig, strategy, posture count, replicate;
-- the campaign's measurement noise: every coordinate.
+- the campaign's measurement noise: rig, strategy, posture count, noise level, replicate.
+
+So the cells that differ only in their model extension identify the very same campaign's data,
+and those that differ only in their error setting measure the same postures of the same rig.
 
 Adding a value at the end of a dimension's list leaves the seeds of the existing cells as they
 were.
@@ -27,7 +31,7 @@ import numpy as np
 
 from daq.study.study_file import Study
 
-DIMENSIONS = ("rig", "errors", "strategy", "postures", "noise", "replicate")
+DIMENSIONS = ("rig", "errors", "model_extension", "strategy", "postures", "noise", "replicate")
 # one stream tag per kind of draw, so that two kinds never share a seed
 _TRUTH, _HOLD_PLAN, _HOLD_NOISE, _PLAN, _NOISE = range(5)
 
@@ -37,9 +41,10 @@ class Cell:
     """One synthetic campaign and identification of the grid: its settings and coordinates."""
 
     index: int
-    coords: tuple[int, int, int, int, int, int]
+    coords: tuple[int, int, int, int, int, int, int]
     rig: str
     errors: str
+    model_extension: str
     strategy: str
     postures: int
     noise: float
@@ -51,6 +56,7 @@ class Cell:
             "index": self.index,
             "rig": self.rig,
             "errors": self.errors,
+            "model_extension": self.model_extension,
             "strategy": self.strategy,
             "postures": self.postures,
             "noise": self.noise,
@@ -76,29 +82,38 @@ def _seed(study_seed: int, tag: int, *coords: int) -> int:
 
 def cell_seeds(study_seed: int, cell: Cell) -> CellSeeds:
     """The seeds of `cell` in a study seeded with `study_seed`."""
-    r, e, s, p, n, k = cell.coords
+    r, _, _, s, p, n, k = cell.coords
     return CellSeeds(
-        truth=_seed(study_seed, _TRUTH, r, e, k),
+        truth=_seed(study_seed, _TRUTH, r, k),
         holdout_plan=_seed(study_seed, _HOLD_PLAN, r, k),
-        holdout_noise=_seed(study_seed, _HOLD_NOISE, r, e, n, k),
+        holdout_noise=_seed(study_seed, _HOLD_NOISE, r, n, k),
         plan=_seed(study_seed, _PLAN, r, s, p, k),
-        noise=_seed(study_seed, _NOISE, r, e, s, p, n, k),
+        noise=_seed(study_seed, _NOISE, r, s, p, n, k),
     )
 
 
 def cells(study: Study) -> list[Cell]:
     """Every cell of the study's grid, in grid order."""
     g = study.spec.grid
-    dims = (g.rigs, g.errors, g.strategies, g.postures, g.noise, range(g.seeds))
+    dims = (
+        g.rigs,
+        g.errors,
+        g.model_extensions,
+        g.strategies,
+        g.postures,
+        g.noise,
+        range(g.seeds),
+    )
     out = []
     for index, coords in enumerate(itertools.product(*(range(len(d)) for d in dims))):
-        r, e, s, p, n, k = coords
+        r, e, x, s, p, n, k = coords
         out.append(
             Cell(
                 index=index,
                 coords=coords,
                 rig=g.rigs[r],
                 errors=g.errors[e],
+                model_extension=g.model_extensions[x],
                 strategy=g.strategies[s],
                 postures=g.postures[p],
                 noise=float(g.noise[n]),

@@ -1,12 +1,13 @@
 """A study's table: one row a cell, in grid order, as CSV and as JSON.
 
-Columns (`task.columns()`): the cell's settings (`index`, `rig`, `errors`, `strategy`,
-`postures`, `noise`, `replicate`), its `status` (`ok`, or why there is no calibration), the
-posture counts (valid, used by the identification, hold-out), the RMS of Table I before and
-after calibration on the campaign's postures and on the hold-out postures (x, y, z in mm, phi in
-degrees), the hold-out position RMS after calibration (mm, the root of the three components'
-squares), the identification Jacobian's condition number, rank and free parameters, the
-iterations, and the cell's elapsed time (s, the only figure that varies from run to run).
+Columns (`task.columns()`): the cell's settings (`index`, `rig`, `errors`, `model_extension`,
+`strategy`, `postures`, `noise`, `replicate`), its `status` (`ok`, or why there is no
+calibration), the posture counts (valid, used by the identification, hold-out), the RMS of
+Table I before and after calibration on the campaign's postures and on the hold-out postures
+(x, y, z in mm, phi in degrees), the hold-out position RMS after calibration (mm, the root of
+the three components' squares), the identification Jacobian's condition number, rank and free
+parameters, the iterations, and the cell's elapsed time (s, the only figure that varies from
+run to run).
 
 Numbers are written exactly (`repr` of the float, which reads back to the same value); a figure
 that does not exist (no calibration) is empty in CSV and null in JSON.
@@ -27,6 +28,7 @@ from daq.study.task import columns
 FORMAT = "hexdaq-study"
 FORMAT_VERSION = 1
 VARYING = ("elapsed_s",)
+DESIGN_KEYS = ("rig", "errors", "model_extension", "noise", "strategy", "postures")
 
 
 def _cell(v: Any) -> str:
@@ -69,24 +71,20 @@ def comparable(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def by_design(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The study's answer in short: for each rig, error preset, noise level, strategy and posture
-    count (in grid order), how many of its replicates were calibrated and the median and the
-    upper quartile of their hold-out position RMS after calibration (mm)."""
+    """The study's answer in short: for each rig, error setting, model extension, noise level,
+    strategy and posture count (in grid order), how many of its replicates were calibrated and
+    the median and the upper quartile of their hold-out position RMS after calibration (mm)."""
     groups: dict[tuple, list[dict[str, Any]]] = {}
     for r in rows:
-        key = (r["rig"], r["errors"], r["noise"], r["strategy"], r["postures"])
+        key = tuple(r[k] for k in DESIGN_KEYS)
         groups.setdefault(key, []).append(r)
     out = []
-    for (rig, errors, noise, strategy, postures), members in groups.items():
+    for key, members in groups.items():
         ok = [r["holdout_after_position_mm"] for r in members if r["status"] == "ok"]
         q = np.percentile(ok, [50, 75]) if ok else [None, None]
         out.append(
             {
-                "rig": rig,
-                "errors": errors,
-                "noise": noise,
-                "strategy": strategy,
-                "postures": postures,
+                **dict(zip(DESIGN_KEYS, key, strict=True)),
                 "calibrated": len(ok),
                 "replicates": len(members),
                 "median_mm": None if q[0] is None else float(q[0]),

@@ -9,7 +9,9 @@ ends in `_deg`):
   measured apart from every campaign, on which the hold-out RMS is computed);
 - `[grid]`: the dimensions, each a list, crossed in this order: `rigs` (nominal geometry files,
   relative to the study file), `errors` (the simulator's error settings: a preset's name,
-  `PRESET without EFFECT,...` or `PRESET only EFFECT,...`), `strategies` (posture strategies of
+  `PRESET without EFFECT,...` or `PRESET only EFFECT,...`), `model_extensions` (the identified
+  model: `none` for the paper's, or groups of the extended model as `daq identify
+  --model-extension` takes them, `ujoint,encoder` or `all`), `strategies` (posture strategies of
   the sequencer: random, grid, optimal), `postures` (posture counts), `noise` (factors on the
   simulator's sensor noise), and `seeds` (replicates: a count);
 - `[postures]`: the sequencer's settings shared by every cell (`min_separation`, `candidates`,
@@ -28,12 +30,13 @@ import dataclasses
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import AfterValidator, Field, ValidationError, field_validator
+from pydantic import AfterValidator, Field, ValidationError, field_validator, model_validator
 
 from calib import Geometry, InputError
+from calib.extension import EXTENSION_NAMES, parse_extensions
 from calib.files import load_toml
 from calib.identification import LOSSES, METHODS
-from calib.parameters import match_names
+from calib.parameters import PARAMETER_NAMES, match_names
 from daq.campaign import MAX_POSTURES, MAX_SEED, GridSpec, WorkspaceSpec
 from daq.schema import Strict, input_error
 from daq.study import simulator
@@ -62,9 +65,26 @@ def _known_preset(text: str) -> str:
 Preset = Annotated[str, AfterValidator(_known_preset)]
 
 
+def _known_extension(text: str) -> str:
+    """The canonical name of a model extension setting: `none` (the paper's model) or its
+    groups in the identifier's order, joined by commas."""
+    if text.strip() in ("", "none"):
+        return "none"
+    try:
+        groups = parse_extensions(text)
+    except InputError as exc:
+        raise ValueError(f"{exc.key!r} {exc.message}") from None
+    if not groups:
+        raise ValueError(f"{text!r} names no extension")
+    return ",".join(groups)
+
+
+Extension = Annotated[str, AfterValidator(_known_extension)]
+
+
 def _known_pattern(pattern: str) -> str:
     try:
-        match_names((pattern,))
+        match_names((pattern,), PARAMETER_NAMES + EXTENSION_NAMES)
     except InputError as exc:
         raise ValueError(f"{pattern!r} {exc.message}") from None
     return pattern
@@ -85,6 +105,9 @@ class GridDims(Strict):
         default_factory=lambda: ["hexaslide.toml"]
     )
     errors: Annotated[list[Preset], Field(min_length=1)] = Field(default_factory=lambda: ["table1"])
+    model_extensions: Annotated[list[Extension], Field(min_length=1)] = Field(
+        default_factory=lambda: ["none"]
+    )
     strategies: Annotated[list[Literal[STRATEGIES]], Field(min_length=1)] = Field(  # type: ignore[valid-type]
         default_factory=lambda: ["random"]
     )
@@ -92,7 +115,7 @@ class GridDims(Strict):
     noise: Annotated[list[Noise], Field(min_length=1)] = Field(default_factory=lambda: [1.0])
     seeds: Annotated[int, Field(ge=1, le=MAX_SEEDS)] = 1
 
-    @field_validator("rigs", "errors", "strategies", "postures", "noise")
+    @field_validator("rigs", "errors", "model_extensions", "strategies", "postures", "noise")
     @classmethod
     def _no_repeats(cls, v: list) -> list:
         return _distinct(v)
@@ -113,7 +136,7 @@ class StudyIdentify(Strict):
     @field_validator("fix")
     @classmethod
     def _not_all(cls, v: list[str]) -> list[str]:
-        if match_names(tuple(v)).all():
+        if match_names(tuple(v), PARAMETER_NAMES + EXTENSION_NAMES)[: len(PARAMETER_NAMES)].all():
             raise ValueError("fixes every parameter: nothing is left to identify")
         return v
 
@@ -124,6 +147,15 @@ class StudySpec(Strict):
     postures: StudyPostures = Field(default_factory=StudyPostures)
     workspace: WorkspaceSpec = Field(default_factory=WorkspaceSpec)
     identify: StudyIdentify = Field(default_factory=StudyIdentify)
+
+    @model_validator(mode="after")
+    def _extensions_need_fk(self) -> StudySpec:
+        if self.identify.method != "fk" and self.grid.model_extensions != ["none"]:
+            raise ValueError(
+                "grid.model_extensions: a model extension needs identify.method = 'fk', "
+                f"got {self.identify.method!r}"
+            )
+        return self
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -138,7 +170,12 @@ class Study:
     def n_cells(self) -> int:
         g = self.spec.grid
         return (
-            len(g.rigs) * len(g.errors) * len(g.strategies) * len(g.postures) * len(g.noise)
+            len(g.rigs)
+            * len(g.errors)
+            * len(g.model_extensions)
+            * len(g.strategies)
+            * len(g.postures)
+            * len(g.noise)
         ) * g.seeds
 
     @property

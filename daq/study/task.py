@@ -8,9 +8,11 @@ What a cell does, with the pieces `daq run` and `daq identify` use:
    the study's `[postures]` and `[workspace]` settings), as `daq run` plans them on the nominal;
 3. measures them on the true rig with the cell's noise level (`simulator.measure`);
 4. identifies from the valid postures as `daq identify` does (`run_identification`, the study's
-   `[identify]` settings, nothing held out of the campaign);
+   `[identify]` settings and the cell's model extension, as `--model-extension`; nothing held
+   out of the campaign);
 5. measures `holdout_postures` random postures of the same true rig apart from the campaign and
-   compares the nominal and identified geometries on them (the hold-out RMS): the same set for
+   compares the nominal and identified models on them (the hold-out RMS; with a model
+   extension, the extended model's, as `daq identify` gives Table I): the same set for
    every strategy and count of a replicate, so that they are compared on equal terms.
 
 Not modelled: the time a campaign takes on the rig, faults, retries, an adaptive campaign's
@@ -29,8 +31,11 @@ from typing import Any
 
 import numpy as np
 
-from calib import Geometry, IdentificationError, IdentifyOptions
+from calib import Geometry, IdentificationError, IdentifyOptions, InputError
 from calib.evaluation import compare
+from calib.extension import extension_names
+from calib.extension_identify import extended_compare
+from calib.parameters import PARAMETER_NAMES, match_names
 from calib.statistics import COMPONENTS, ErrorStats
 from daq.identification_report import run_identification
 from daq.runfile import RunData
@@ -63,6 +68,7 @@ def columns() -> list[str]:
         "index",
         "rig",
         "errors",
+        "model_extension",
         "strategy",
         "postures",
         "noise",
@@ -129,12 +135,15 @@ def run_cell(cell: Cell, shared: Shared) -> dict[str, Any]:
     row.update(n_valid=int(np.sum(valid)), n_holdout=len(hold))
     run = RunData(Path(f"cell {cell.index}"), nominal, meas, valid, None, {}, ())
     try:
-        report = run_identification(run, nominal, options=shared.options)
+        report = run_identification(run, nominal, options=_options(shared, cell))
     except IdentificationError as exc:
         row.update(status=f"not identified: {exc}", elapsed_s=time.perf_counter() - start)
         return row
     result = report.result
-    check = compare(nominal, result.identified, hold)
+    if result.extension is None:
+        check = compare(nominal, result.identified, hold)
+    else:
+        check = extended_compare(nominal, result.identified, result.extension, hold)
     ident = result.identifiability
     after = check.after.rms[:3]
     row.update(
@@ -154,6 +163,21 @@ def run_cell(cell: Cell, shared: Shared) -> dict[str, Any]:
         elapsed_s=time.perf_counter() - start,
     )
     return row
+
+
+def _options(shared: Shared, cell: Cell) -> IdentifyOptions:
+    """The study's identification options with the cell's model extension; a `fix` pattern
+    that names extension parameters only is left out of a cell whose model lacks them."""
+    groups = () if cell.model_extension == "none" else tuple(cell.model_extension.split(","))
+    names = PARAMETER_NAMES + extension_names(groups)
+    fixed = []
+    for pattern in shared.options.fixed:
+        try:
+            match_names((pattern,), names)
+        except InputError:
+            continue
+        fixed.append(pattern)
+    return dataclasses.replace(shared.options, fixed=tuple(fixed), extension=groups)
 
 
 def _finite(v: float) -> float | None:
