@@ -17,12 +17,14 @@ value is 0. The device, from the base to the platform (R_a(t): the turn by t abo
    (the pins' common normal; positive towards P, 0 when the pins intersect).
 3. The link: from pin 2 along u, L0 + Lm to pin 3 (Lm the LVDT's displacement); so L0 + Lm is
    the distance between pins 2 and 3.
-4. Lower U joint. Pin 3 is fixed in the link along R_L R_z(k) x, k = `encoder.lower_axis`
-   (rad; 0: parallel to pin 2, the link's yokes in phase), turned by p1; pin 4 is carried by it
-   and the encoder housing's frame is R_M = R_L R_z(k) R_X(p1) R_Y(p2) R_z(-k), whose z is the
-   platform's z' (p1, p2 follow from z'). `ujoint.lower` (m): P lies at this distance beyond
-   pin 3 along R_L R_z(k) R_X(p1) z (positive towards the platform).
-   So P = (L0 + Lm) u + d_upper F1 z + d_lower R_L R_z(k) R_X(p1) z.
+4. Lower U joint. Pin 3 is fixed in the link along R_L R_z(k) y, k = `encoder.lower_axis`
+   (rad; 0: a quarter turn from pin 2 about the link's axis), turned by p1; pin 4 is carried by
+   it and the encoder housing's frame is R_M = R_L R_z(k) R_Y(p1) R_X(p2) R_z(-k), whose z is
+   the platform's z' (p1, p2 follow from z'). With a plumb link the housing is then
+   R_Y(p1) R_X(p2), the Euler convention's R_Y(theta) R_X(psi): the paper's reading of the
+   encoder as the Euler phi is exact there. `ujoint.lower` (m): P lies at this distance beyond
+   pin 3 along R_L R_z(k) R_Y(p1) z (positive towards the platform).
+   So P = (L0 + Lm) u + d_upper F1 z + d_lower R_L R_z(k) R_Y(p1) z.
 5. Rotary encoder (`encoder`): it reads the platform's turn about z' relative to the housing,
    R = R_M R_z(phi_enc), not the Euler phi (they differ by a spin of second order in the tilts
    of link and platform). Without the `encoder` extension the model takes the Euler phi (the
@@ -194,8 +196,9 @@ def _euler(c: _Ctx, psi: fm.Dual, theta: fm.Dual, phi: fm.Dual) -> fm.Mat:
 
 
 def _lower(c: _Ctx, r_l: fm.Mat, r: fm.Mat, k: fm.Dual) -> tuple[list[fm.Dual], fm.Mat]:
-    """The lower offset's direction R_L R_z(k) R_X(p1) z and the housing's frame R_M."""
-    rz = fm.rot_z(fm.cos(k), fm.sin(k), c.zero, c.one)
+    """The lower offset's direction R_L R_z(k) R_Y(p1) z and the housing's frame R_M."""
+    # pin 3 along R_L R_z(k) y: the frame R_z(k + 90 deg) takes it to x
+    rz = fm.rot_z(-fm.sin(k), fm.cos(k), c.zero, c.one)
     r_lz = fm.matmul(r_l, rz)
     w = fm.matvec(fm.transpose(r_lz), [r[0][2], r[1][2], r[2][2]])  # z' in pin 3's frame
     rho = fm.sqrt(w[1] * w[1] + w[2] * w[2])
