@@ -159,6 +159,11 @@ class InclinometerCrossAxisSpec(EffectSpec):
     beta_from_alpha: Fraction | None = None
 
 
+class EncoderCouplingSpec(EffectSpec):
+    # rad: the lower U joint's link-side pin from the link's y (pi / 2: the yokes in phase)
+    lower_axis: Annotated[float, Field(ge=-math.pi, le=math.pi, allow_inf_nan=False)] | None = None
+
+
 class LvdtNonlinearitySpec(EffectSpec):
     fraction: Annotated[float, Field(ge=0.0, le=0.05, allow_inf_nan=False)] | None = None
 
@@ -194,7 +199,7 @@ class EffectsSpec(Strict):
     inclinometer_axes: EffectSpec | None = None
     inclinometer_misalignment: InclinometerMisalignmentSpec | None = None
     inclinometer_cross_axis: InclinometerCrossAxisSpec | None = None
-    encoder_coupling: EffectSpec | None = None
+    encoder_coupling: EncoderCouplingSpec | None = None
     lvdt_nonlinearity: LvdtNonlinearitySpec | None = None
     link_sag: LinkSagSpec | None = None
     slider_lead: SliderLeadSpec | None = None

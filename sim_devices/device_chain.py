@@ -17,12 +17,17 @@ gravity, pointing down; all vectors in O unless said otherwise):
 - Link. Its axis runs from pin 2's crossing point A2 = O + d_upper F1 z along u; pin 3 of the
   lower U joint crosses it at Q = A2 + (L0 + Lm) u, L0 being the true geometry's L0 and Lm the
   LVDT's displacement. So L0 + Lm is the distance between pins 2 and 3, not |OP|.
-- Lower U joint. Pin 3 is fixed in the link along R_L x (parallel to pin 2: the link's yokes in
-  phase); turning it by `p1` gives F3 = R_L R_X(p1). Pin 4 is carried by it along F3 y and
-  crosses the line through Q along F3 z at `d_lower` beyond Q (the lower offset, positive
-  towards the platform). P, the origin of the platform frame, is that crossing point,
-  P = Q + d_lower F3 z, and the rotary encoder's axis, the platform's z', passes through it.
-  Turning pin 4 by `p2` gives the encoder housing's frame R_M = F3 R_Y(p2), whose z is z'.
+- Lower U joint. Pin 3 is fixed in the link along R_L R_z(k) y, the link's y turned by the
+  `lower_axis` k about the link's axis (k = 0: the pins of the link's two yokes a quarter turn
+  apart; k = 90 deg: pin 3 parallel to pin 2, the yokes in phase); turning it by `p1` gives
+  F3 = R_L R_z(k) R_Y(p1). Pin 4 is carried by it along F3 x and crosses the line through Q
+  along F3 z at `d_lower` beyond Q (the lower offset, positive towards the platform). P, the
+  origin of the platform frame, is that crossing point, P = Q + d_lower F3 z, and the rotary
+  encoder's axis, the platform's z', passes through it. Turning pin 4 by `p2` gives the encoder
+  housing's frame R_M = F3 R_X(p2) R_z(-k), whose z is z' (and which is R_L at home).
+  This is the chain of the extended identification model (`calib.extension`) with its
+  `encoder.lower_axis` = k and `encoder.upper_axis` = 0; its L0 is the distance O-P at home,
+  ours plus d_upper + d_lower.
 - Rotary encoder. It reads the angle of the platform about z' relative to the encoder housing:
   R = R_M R_z(phi_enc). The paper's phi (the Euler angle of R = R_Y(theta) R_X(psi) R_z(phi))
   is measured from R_Y(theta) R_X(psi), not from R_M; the two differ by a spin that the U
@@ -48,7 +53,7 @@ import numpy as np
 
 from calib import Geometry
 from calib.device import device_readings
-from calib.rotation import euler_matrix, rot_x, rot_y
+from calib.rotation import euler_matrix, rot_x, rot_y, rot_z
 
 Z = np.array([0.0, 0.0, 1.0])
 
@@ -80,14 +85,19 @@ class DeviceJoints(NamedTuple):
     q_alpha: np.ndarray  # pin 2
     q_beta: np.ndarray  # pin 1
     stroke: np.ndarray  # L0 + Lm: distance between pins 2 and 3 (m)
-    p1: np.ndarray  # pin 3
+    p1: np.ndarray  # pin 3 (along the link's y)
     p2: np.ndarray  # pin 4
     link: np.ndarray  # R_L
     housing: np.ndarray  # R_M, the encoder housing
 
 
 def solve_joints(
-    g: Geometry, pose: np.ndarray, d_upper: float = 0.0, d_lower: float = 0.0, iterations: int = 5
+    g: Geometry,
+    pose: np.ndarray,
+    d_upper: float = 0.0,
+    d_lower: float = 0.0,
+    lower_axis: float = 0.0,
+    iterations: int = 5,
 ) -> DeviceJoints:
     """The device's joint values at the platform poses (N, 6) of the true geometry `g`.
 
@@ -101,19 +111,20 @@ def solve_joints(
     n1 = pin1_axis(g.gamma)
     target = p.copy()
     passes = iterations if (d_upper or d_lower) else 1
+    turn = rot_z(np.array(lower_axis))
     for _ in range(passes):
         _, q_alpha, q_beta = device_readings(g, target)
         f1 = axis_rotation(n1, q_beta)
         r_l = f1 @ rot_x(q_alpha)
-        w_l = np.einsum("nji,nj->ni", r_l, w)  # z' in the link frame
-        p2 = np.arcsin(np.clip(w_l[:, 0], -1.0, 1.0))
-        p1 = np.arctan2(-w_l[:, 1], w_l[:, 2])
-        f3 = r_l @ rot_x(p1)
+        w_l = np.einsum("nji,nj->ni", r_l @ turn, w)  # z' in the link frame turned by k
+        p2 = -np.arcsin(np.clip(w_l[:, 1], -1.0, 1.0))
+        p1 = np.arctan2(w_l[:, 0], w_l[:, 2])
+        f3 = r_l @ turn @ rot_y(p1)
         a2 = d_upper * f1[..., :, 2]
         q = p - d_lower * f3[..., :, 2]
         target = q - a2
     stroke = np.linalg.norm(target, axis=1)
-    housing = f3 @ rot_y(p2)
+    housing = f3 @ rot_x(p2) @ turn.T
     return DeviceJoints(q_alpha, q_beta, stroke, p1, p2, r_l, housing)
 
 

@@ -29,8 +29,14 @@ settings class whose defaults are the magnitudes of the "paper" preset, and is o
   most.
 - `encoder_coupling` (EncoderCoupling): the rotary encoder sits behind the lower U joint and
   reads the platform's turn relative to its housing, whose orientation the two U joints set; it
-  differs from the Euler phi by a spin of second order in the tilts of link and platform (about
-  0.3 deg RMS over the default workspace). Exact geometry (`sim_devices.device_chain`).
+  differs from the Euler phi by a spin of second order in the tilts of link and platform. Exact
+  geometry (`sim_devices.device_chain`); the one setting is the layout of the link's yokes,
+  `lower_axis`: 90 deg (pins 2 and 3 parallel, the yokes in phase; the default) or 0 (a quarter
+  turn apart, the nominal of `calib.extension`). In phase, the spin vanishes with the platform
+  level and is about psi sin(beta) (0.3 deg RMS after calibration over the default workspace);
+  a quarter turn apart it is also about alpha beta with the platform level, twice as large. The
+  default is the layout whose residual matches the paper's phi after calibration (0.42 deg),
+  which nothing else of the rig moves by more than a few thousandths of a degree.
 - `lvdt_nonlinearity` (LvdtNonlinearity): the LVDT's reading departs from a straight line by an
   S-shaped error whose largest value is `fraction` (0.25 %) of its full range (+/-12.7 mm), that
   is 32 um: the Schaevitz HCA's data-sheet non-linearity (+/-0.25 % of full range output).
@@ -103,7 +109,10 @@ class InclinometerCrossAxis:
 
 @dataclasses.dataclass(frozen=True)
 class EncoderCoupling:
-    """No setting: exact geometry."""
+    """`lower_axis`: the lower U joint's link-side pin, turned from the link's y about the link's
+    axis (rad; pi / 2: parallel to the upper joint's link-side pin)."""
+
+    lower_axis: float = math.pi / 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -403,8 +412,13 @@ def device_signals(
         lvdt, alpha, beta = device_readings(g, pose[:, :3])
         return DeviceSignals(lvdt, alpha, beta, pose[:, 5].copy())
     off = fx.u_joint_offsets
+    enc = fx.encoder_coupling
     joints = device_chain.solve_joints(
-        g, pose, 0.0 if off is None else off.upper, 0.0 if off is None else off.lower
+        g,
+        pose,
+        0.0 if off is None else off.upper,
+        0.0 if off is None else off.lower,
+        0.0 if enc is None else enc.lower_axis,
     )
     L0 = g.L0
     if fx.thermal_drift is not None:

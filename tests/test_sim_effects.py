@@ -14,7 +14,7 @@ import pytest
 
 from calib import device_readings, hexaslide, inverse_kinematics
 from calib.device import link_direction
-from calib.rotation import euler_matrix, rot_x, rot_y
+from calib.rotation import euler_matrix, rot_x, rot_y, rot_z
 from daq.rigfile import SimSpec
 from drivers.clock import ScaledClock
 from drivers.dbc import load_database
@@ -89,27 +89,34 @@ def test_presets_and_their_effects_by_name() -> None:
 # -- each effect alone ---------------------------------------------------------------------------
 
 
-def test_u_joint_offsets_follow_the_documented_chain() -> None:
+@pytest.mark.parametrize("lower_axis", [0.0, math.pi / 2, 0.3])
+def test_u_joint_offsets_follow_the_documented_chain(lower_axis: float) -> None:
     """Pins that do not meet: rebuilding P from the solved joints with the documented chain
-    (pin 1 along n through O, pin 2 d_upper further along F1 z, the link, pin 3, pin 4 d_lower
-    further along F3 z) gives the pose back; the LVDT then reads the distance between pins 2 and
-    3, which differs from |OP| - L0 by d_upper cos(q_alpha) + d_lower cos(p1): the offsets'
-    signature grows with the pin angles."""
+    (pin 1 along n through O, pin 2 d_upper further along F1 z, the link, pin 3 along the link's
+    y turned by k, pin 4 d_lower further along F3 z) gives the pose back, and the encoder
+    housing's z is z'; the LVDT then reads the distance between pins 2 and 3, which differs from
+    |OP| - L0 by d_upper cos(q_alpha) + d_lower cos(p1): the offsets' signature grows with the
+    pin angles."""
     du, dl = 0.4e-3, 0.3e-3
     p = poses(np.linspace(-0.3, 0.3, 7), np.linspace(0.25, -0.25, 7), psi=0.08, theta=-0.05)
-    j = device_chain.solve_joints(NOMINAL, p, du, dl)
+    j = device_chain.solve_joints(NOMINAL, p, du, dl, lower_axis)
     f1 = device_chain.axis_rotation(device_chain.pin1_axis(NOMINAL.gamma), j.q_beta)
-    f3 = j.link @ rot_x(j.p1)
+    turn = rot_z(np.array(lower_axis))
+    f3 = j.link @ turn @ rot_y(j.p1)
     rebuilt = du * f1[..., 2] + j.stroke[:, None] * j.link[..., 2] + dl * f3[..., 2]
     np.testing.assert_allclose(rebuilt, p[:, :3], rtol=0, atol=1e-12)
-    # the housing's z is the platform's z'
     zp = euler_matrix(p[:, 3], p[:, 4], p[:, 5])[..., 2]
     np.testing.assert_allclose(j.housing[..., 2], zp, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(f3 @ rot_y(j.p2), j.housing, rtol=0, atol=1e-15)
-    sig = device_signals(NOMINAL, p, 0.0, only("u_joint_offsets", upper=du, lower=dl))
+    np.testing.assert_allclose(f3 @ rot_x(j.p2) @ turn.T, j.housing, rtol=0, atol=1e-15)
+    home = device_chain.solve_joints(NOMINAL, poses(0.0, 0.0), du, dl, lower_axis)
+    np.testing.assert_allclose(home.housing[0], np.eye(3), atol=1e-15)
+    fx = only("u_joint_offsets", upper=du, lower=dl)
+    if lower_axis:
+        fx = dataclasses.replace(fx, encoder_coupling=effects.EncoderCoupling(lower_axis))
+    sig = device_signals(NOMINAL, p, 0.0, fx)
     gap = np.linalg.norm(p[:, :3], axis=1) - NOMINAL.L0 - sig.lvdt
     np.testing.assert_allclose(gap, du * np.cos(j.q_alpha) + dl * np.cos(j.p1), atol=2e-6)
-    assert np.ptp(gap) > 0.05 * (du + dl)
+    assert np.ptp(gap) > 0.03 * (du + dl)
 
 
 def test_inclinometer_axes_read_gravity_not_pin_angles() -> None:
@@ -163,6 +170,7 @@ def test_encoder_coupling_grows_with_link_and_platform_tilt() -> None:
     upper's turn) and with the link vertical and the platform tilted about one axis, and grows
     with the product of the link's tilt and the platform's psi, about psi sin(beta)."""
     fx = only("encoder_coupling")
+    assert fx.encoder_coupling.lower_axis == pytest.approx(math.pi / 2)
     b = np.array([0.05, 0.1, 0.2, 0.3])
     level = device_signals(NOMINAL, poses(0.15, b, phi=0.2), 0.0, fx)
     np.testing.assert_allclose(level.phi, 0.2, atol=1e-12)
@@ -172,6 +180,11 @@ def test_encoder_coupling_grows_with_link_and_platform_tilt() -> None:
     assert np.all(np.diff(np.abs(coupled)) > 0)
     np.testing.assert_allclose(coupled, 0.1 * np.sin(b), rtol=0.05)
     assert np.degrees(np.max(np.abs(coupled))) > 1.0  # far above the encoder's 10 arcsec
+    # the yokes a quarter turn apart: a spin of about alpha beta with the platform level
+    quarter = only("encoder_coupling", lower_axis=0.0)
+    a = np.array([0.05, 0.1, 0.2])
+    level = device_signals(NOMINAL, poses(a, a, phi=0.2), 0.0, quarter).phi - 0.2
+    np.testing.assert_allclose(level, a * np.sin(a), rtol=0.05)
 
 
 def test_lvdt_nonlinearity_against_stroke() -> None:
@@ -283,6 +296,7 @@ def test_thermal_drift_grows_with_time() -> None:
         ),
         ("inclinometer_cross_axis", "alpha_from_beta", 0.008, "alpha_from_beta", 0.008),
         ("inclinometer_cross_axis", "beta_from_alpha", 0.002, "beta_from_alpha", 0.002),
+        ("encoder_coupling", "lower_axis", 0.0, "lower_axis", 0.0),
         ("lvdt_nonlinearity", "fraction", 0.001, "fraction", 0.001),
         ("link_sag", "mass_kg", 7.0, "mass_kg", 7.0),
         ("link_sag", "flexural_rigidity", 2e4, "flexural_rigidity", 2e4),
