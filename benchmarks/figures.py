@@ -135,6 +135,8 @@ def fmt(x: float | None, digits: int = 3) -> str:
     if x == 0:
         return "0"
     a = abs(x)
+    if a < 1e-4:
+        return f"{x:.{digits - 1}e}"
     if a >= 10 ** (digits - 1):
         return f"{x:,.0f}"
     decimals = max(digits - 1 - math.floor(math.log10(a)), 0)

@@ -43,7 +43,7 @@ BENCHMARKS: list[tuple[str, list[str], float]] = [
     ("identify", ["--repeat", "3"], 240),
     ("plan", [], 60),
     ("margins", [], 60),
-    ("optimal_vs_random", ["--plans", "3", "--truths", "6"], 120),
+    ("optimal_vs_random", ["--plans", "2", "--truths", "5"], 120),
     ("recorder", [], 60),
     ("transport", ["--seconds", "30"], 200),
     (
@@ -53,7 +53,7 @@ BENCHMARKS: list[tuple[str, list[str], float]] = [
         300,
     ),
     ("replay", [], 120),
-    ("study", [], 120),
+    ("study", ["--campaigns", "16"], 120),
 ]
 
 

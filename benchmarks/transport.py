@@ -15,7 +15,8 @@ channel (virtual) or hub (socketcand) and python-can's own `can.Notifier(bus, [l
 loop=loop)`, which calls the listener on the event loop. Both passes measure in the same code
 (`Probe.record`), called on the loop, the place a driver handles a frame: latency, the host's
 wall time at that call minus the frame's source stamp (the simulator's send time); sample-period
-jitter, per stream the receipt interval on the loop minus the stream's period; frames lost, gaps
+jitter, per stream the receipt interval on the loop minus the stream's sample period (the median
+interval of its source stamps); frames lost, gaps
 in each stream's sequence number SEQ (decoded with the DBC); the event loop's lag (the project's
 monitor, `daq.loop_lag.LagMonitor`, a 5 ms sleeper, in both passes); and the CPU share of this
 process (getrusage) over the pass. What this does not include: the runtime's tasks and the
@@ -30,6 +31,7 @@ import argparse
 import asyncio
 import contextlib
 import json
+import math
 import os
 import resource
 import subprocess
@@ -72,6 +74,7 @@ class Probe:
         self.active = False
         self.latency: list[float] = []
         self.t_rx: dict[int, list[float]] = {}
+        self.t_src: dict[int, list[float]] = {}
         self.last_seq: dict[int, int] = {}
         self.lost = 0
         self.frames = 0
@@ -85,6 +88,7 @@ class Probe:
             self.latency.append(t_wall - msg.timestamp)
         fid = msg.arbitration_id
         self.t_rx.setdefault(fid, []).append(t_mono)
+        self.t_src.setdefault(fid, []).append(msg.timestamp or math.nan)
         f = self.fields.get(fid)
         if f is not None:
             start, length = f
@@ -106,15 +110,18 @@ class Probe:
         print(f"transport down: {detail}")
 
     def jitter(self) -> np.ndarray:
-        """|receipt interval - period| of every stream whose period is about 1 ms (the boards)."""
+        """|receipt interval - sample period| of every stream sampled at about 1 kHz (the
+        boards), the period being the median interval of the frames' source stamps (frames that
+        reach the loop in one batch have receipt intervals near 0, which counts as jitter)."""
         out = []
-        for ts in self.t_rx.values():
+        for fid, ts in self.t_rx.items():
             if len(ts) < 100:
                 continue
-            d = np.diff(np.asarray(ts))
-            period = float(np.median(d))
+            src = np.diff(np.asarray(self.t_src[fid]))
+            src = src[np.isfinite(src)]
+            period = float(np.median(src)) if src.size else math.nan
             if 0.5e-3 < period < 2e-3:
-                out.append(np.abs(d - period))
+                out.append(np.abs(np.diff(np.asarray(ts)) - period))
         return np.concatenate(out) if out else np.array([])
 
 
