@@ -1,31 +1,37 @@
-"""Benchmark of `daq run` end to end: drivers, runtime and recorder on the in-process simulated rig.
+"""Benchmark of `daq run` end to end: drivers, runtime and recorder on the simulated rig.
 
 Two parts (`--part stepped|realtime|both`), each `daq run` as a child process
 (`python -m daq.cli run ...`), so that the figures are the product's:
 
 1. stepped: a campaign of `--postures` (1,000) postures of examples/campaign.toml on the stepped
-   clock (examples/sim-rig.toml, `speed = "max"`). Prints wall and CPU time, postures per wall
-   second, clock seconds simulated per wall second, resident memory (VmRSS, VmHWM of the child,
-   sampled every second and at the progress lines of the first posture, 10 % and the last),
-   run-file bytes per posture, valid and retried postures, and the time and CPU of the
-   identification at the end (from the run's summary line to the exit), unless --no-identify.
-2. realtime: the default campaign on examples/rig.toml (every board at 1 kHz, real time), stopped
-   with SIGINT `--seconds` (60) after its run file appeared (exit status 130 expected). Prints
-   frames lost (the simulator's own counters, the run file's `sim_counts`, against the rx rows of
-   /raw/can/<transport> and the bytes of /raw/serial/<transport>; and gaps of every stream's
-   sequence number SEQ, decoded with the DBC), the event loop's lag p50/p99/max (the product's
-   opt-in monitor, HEXDAQ_LOOP_LAG, daq/loop_lag.py), against the same monitor on an idle loop
-   of this process (the floor of this machine), the CPU share of the process, and how long the
-   loop was held by the recorder's flushes (Recorder._flush, with its fsync at each posture) and
-   the runtime's drain of raw records (CampaignRuntime._drain_once): both are timed in the child
-   by wrapping them (two clock reads a call; `--no-trace` runs the plain command), and each of
-   the monitor's largest lags is matched with the traced call that held the loop then.
+   clock (examples/sim-rig.toml, `speed = "max"`), optionally stopped by SIGINT `--stop-after`
+   seconds after its first posture (what fits in the time there is; the rest is extrapolated at
+   the measured rate, and the figures say so). Figures: postures per wall second (the slope of
+   the progress lines' arrival times from the first tenth on), wall time (extrapolated when
+   stopped), resident memory (VmRSS of the child at each progress line) after the first posture
+   and at the end and its growth per posture (a least-squares slope), run-file bytes per posture
+   (the slope of the file's size against the posture count) and `daq inspect` on the result.
+2. realtime: the default campaign on examples/rig.toml (every board at 1 kHz, real time), for
+   each back-end of `--backends` (`sim`: in process; `sim-process`: `daq sim serve`, the
+   socketcand hub and a pty), stopped with SIGINT `--seconds` (60) after its run file appeared
+   (exit status 130 expected). Prints frames lost (the simulator's own counters, the run file's
+   `sim_counts`, against the rx rows of /raw/can/<transport> and the bytes of
+   /raw/serial/<transport>; and gaps of every stream's sequence number SEQ, decoded with the
+   DBC), the event loop's lag p50/p99/max (the product's opt-in monitor, HEXDAQ_LOOP_LAG,
+   daq/loop_lag.py), against the same monitor on an idle loop of this process (the floor of
+   this machine), the CPU share of the process, and how long the loop was held by the
+   recorder's flushes (Recorder._flush, with its fsync at each posture) and the runtime's drain
+   of raw records (CampaignRuntime._drain_once): both are timed in the child by wrapping them
+   (two clock reads a call; `--no-trace` runs the plain command), and each of the monitor's
+   largest lags is matched with the traced call that held the loop then.
 
 No figure is asserted. The machine's load is printed with each part (os.getloadavg(), and the
 share of the machine's CPUs that other processes used during the run, from /proc/stat).
+`--json OUT` writes the figures (benchmarks/figures.py).
 
 Run: python benchmarks/campaign.py [--part both] [--postures 1000] [--strategy optimal]
-     [--no-identify] [--seconds 60] [--baseline-seconds 10] [--keep DIR]
+     [--no-identify] [--stop-after S] [--seconds 60] [--baseline-seconds 10]
+     [--backends sim,sim-process] [--keep DIR] [--json OUT]
 """
 
 from __future__ import annotations

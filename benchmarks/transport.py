@@ -1,7 +1,7 @@
 """Benchmark of the transports in real time: the simulated rig at speed 1 (examples/rig.toml, every
 board at 1 kHz) into the drivers, against the bare python-can receive loop on the same transport.
 
-Two back-ends (`--backends`), each measured twice, `--seconds` (30) each, after one second for the
+Two back-ends (`--backends`), each measured twice, `--seconds` (60) each, after one second for the
 streams to start:
 
 - `sim`: the simulator in this process on a python-can virtual bus (in-process only);
@@ -22,7 +22,7 @@ monitor, `daq.loop_lag.LagMonitor`, a 5 ms sleeper, in both passes); and the CPU
 process (getrusage) over the pass. What this does not include: the runtime's tasks and the
 recorder (benchmarks/campaign.py measures `daq run` itself).
 
-Run: python benchmarks/transport.py [--seconds 30] [--backends sim,sim-process] [--json OUT]
+Run: python benchmarks/transport.py [--seconds 60] [--backends sim,sim-process] [--json OUT]
 """
 
 from __future__ import annotations
@@ -352,7 +352,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    ap.add_argument("--seconds", type=float, default=30.0)
+    ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--backends", default="sim,sim-process")
     add_json_argument(ap)
     args = ap.parse_args()
