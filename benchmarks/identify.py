@@ -246,15 +246,31 @@ def main() -> None:
         f"weighted residuals, forward kinematics from the commanded poses at every call; best of "
         f"{args.repeat} untraced runs each, in turns"
     )
+    profile_100 = ""
+    if any(
+        getattr(fd[k], kind) / getattr(base, kind) < GOAL_FD_SPEEDUP
+        for k in labels
+        for kind in ("wall", "cpu")
+    ):
+        profile_100 = profile_fk(nominal, m0)
+        print(f"fk at {n0} postures, a speed-up goal missed; ours: " + profile_100)
     for solver in labels:
         for kind in ("wall", "cpu"):
             b, o = getattr(fd[solver], kind), getattr(base, kind)
+            if b / o < GOAL_FD_SPEEDUP and profile_100:
+                note = (
+                    f"the goal needs ours at {1e3 * b / GOAL_FD_SPEEDUP:.1f} ms; where our time "
+                    f"goes (cProfile of one more run): {profile_100}"
+                )
+            else:
+                note = ""
             figs.add(
                 f"fk, {n0} postures: speed-up over 2-point FD least_squares {solver} ({kind})",
                 b / o,
                 "x",
                 goal=(">=", GOAL_FD_SPEEDUP),
                 how=how_fd + f"; FD {b:.3f} s, ours {o:.4f} s",
+                note=note,
             )
     ik_big = max(ik_sizes) if ik_sizes else 0
     if ("ik-residual", 1000) in ours and ik_big > 1000:
