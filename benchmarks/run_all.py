@@ -120,11 +120,21 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="hexdaq-bench-") as tmp:
         for name, bargs, limit in chosen:
             out = Path(tmp) / f"{name}.json"
+            load0 = load_text()
             rc, wall = run_one(name, bargs, limit, out)
+            load1 = load_text()
             got = read_figures(out) if out.exists() else []
             figures += got
             runs.append(
-                {"benchmark": name, "args": bargs, "exit": rc, "wall_s": wall, "figures": len(got)}
+                {
+                    "benchmark": name,
+                    "args": bargs,
+                    "exit": rc,
+                    "wall_s": wall,
+                    "figures": len(got),
+                    "load_start": load0,
+                    "load_end": load1,
+                }
             )
             if rc != 0 or not got:
                 why = "timed out" if rc is None else f"exit status {rc}"
@@ -174,8 +184,23 @@ def main() -> None:
         "`benchmarks/results.json`; how each benchmark measures: `benchmarks/README.md`. Ratio: "
         "above 1 where the project does better than the baseline (baseline / value for times, "
         "latencies, lags, CPU and sizes; value / baseline for rates: `ratio_means` in "
-        "results.json).\n\n" + markdown_table(figures)
+        "results.json).\n\n"
+        + markdown_table(figures)
+        + "\nThe machine's load (1, 5, 15 min averages) while each benchmark ran:\n\n"
+        + "| benchmark | arguments | wall s | exit | load at its start | load at its end |\n"
+        + "|---|---|---|---|---|---|\n"
+        + "".join(
+            f"| {r['benchmark']} | {' '.join(r['args'])} | {r['wall_s']:.0f} | "
+            f"{'timed out' if r['exit'] is None else r['exit']} | "
+            f"{r['load_start']} | {r['load_end']} |\n"
+            for r in runs
+        )
     )
+    for r in runs:
+        print(
+            f"{r['benchmark']:<18} {r['wall_s']:>5.0f} s  exit {r['exit']}  "
+            f"{r['load_start']} -> {r['load_end']}"
+        )
     write_table(args.table, md)
     print(f"\nfigures written to {args.out.name} and {args.table.name} ({total:.0f} s)")
 
