@@ -5,7 +5,8 @@ top of the paper's eq. (3) and (4).
 Frames and conventions are the paper's (base frame O at the upper U joint, Z down along gravity;
 platform frame P at the lower U joint, z' along the rotary encoder's axis; R = R_Y(theta)
 R_X(psi) R_z(phi)). SI units: m, rad, dimensionless factors. Every extension parameter's nominal
-value is 0. The device, from the base to the platform (R_a(t): the turn by t about the unit a):
+value (`NOMINAL`) is 0 but `encoder.lower_axis`'s, 90 deg. The device, from the base to the
+platform (R_a(t): the turn by t about the unit a):
 
 1. Upper U joint. Pin 1 is fixed in the base, through O, along n = (cos gamma, sin gamma, 0)
    (the paper's gamma; Y at 90 deg); turned by q_beta it gives F1 = R_n(q_beta). Pin 2 is
@@ -18,11 +19,14 @@ value is 0. The device, from the base to the platform (R_a(t): the turn by t abo
 3. The link: from pin 2 along u, L0 + Lm to pin 3 (Lm the LVDT's displacement); so L0 + Lm is
    the distance between pins 2 and 3.
 4. Lower U joint. Pin 3 is fixed in the link along R_L R_z(k) y, k = `encoder.lower_axis`
-   (rad; 0: a quarter turn from pin 2 about the link's axis), turned by p1; pin 4 is carried by
-   it and the encoder housing's frame is R_M = R_L R_z(k) R_Y(p1) R_X(p2) R_z(-k), whose z is
-   the platform's z' (p1, p2 follow from z'). With a plumb link the housing is then
-   R_Y(p1) R_X(p2), the Euler convention's R_Y(theta) R_X(psi): the paper's reading of the
-   encoder as the Euler phi is exact there. `ujoint.lower` (m): P lies at this distance beyond
+   (rad), turned by p1; pin 4 is carried by it and the encoder housing's frame is
+   R_M = R_L R_z(k) R_Y(p1) R_X(p2) R_z(-k), whose z is the platform's z' (p1, p2 follow from
+   z'). Two layouts are built: the link's yokes in phase, pin 3 parallel to pin 2, k = 90 deg
+   (the nominal), and a quarter turn apart, k = 0 (with a plumb link the housing then turns as
+   R_Y(p1) R_X(p2), the Euler convention's R_Y(theta) R_X(psi)). They differ in the encoder's
+   spin by terms of second order in the tilts, too much for one to be a small correction of
+   the other: with `encoder.lower_axis` free the identification solves from both and keeps the
+   better fit; fixed, it is held at 90 deg. `ujoint.lower` (m): P lies at this distance beyond
    pin 3 along R_L R_z(k) R_Y(p1) z (positive towards the platform).
    So P = (L0 + Lm) u + d_upper F1 z + d_lower R_L R_z(k) R_Y(p1) z.
 5. Rotary encoder (`encoder`): it reads the platform's turn about z' relative to the housing,
@@ -93,6 +97,14 @@ UNITS = {
 }
 BOUND_WIDTH = {"m": 0.02, "rad": 0.15, "1": 0.1}
 """Half-widths of the bounds around the nominal (0) by unit."""
+
+LAYOUT_QUARTER_TURN = 0.0
+"""`encoder.lower_axis` of a lower U joint whose pin 3 is a quarter turn from pin 2."""
+LAYOUT_IN_PHASE = float(np.pi / 2)
+"""`encoder.lower_axis` of a lower U joint whose pin 3 is parallel to pin 2 (yokes in phase)."""
+NOMINAL = np.zeros(len(EXTENSION_NAMES))
+NOMINAL[EXTENSION_NAMES.index("encoder.lower_axis")] = LAYOUT_IN_PHASE
+"""Nominal values: 0, but the in-phase layout of the lower U joint."""
 
 _IDX = {n: i for i, n in enumerate(EXTENSION_NAMES)}
 # variables of the forward-mode derivatives: L0, gamma, psi, theta, phi, the extension parameters
@@ -245,7 +257,7 @@ def _model(
 ) -> tuple[list[fm.Dual], fm.Dual]:
     """The measured position (3 Duals) and the predicted encoder reading (a Dual)."""
     n = len(lvdt)
-    q = np.where(active_mask(groups), q, 0.0)
+    q = np.where(active_mask(groups), q, NOMINAL)
     c = _Ctx(n, _N_VARS)
     L0d, gam = c.var(L0, 0), c.var(gamma, 1)
     psi, theta, phi = c.var(poses[:, 3], 2), c.var(poses[:, 4], 3), c.var(poses[:, 5], 4)
@@ -333,7 +345,7 @@ def extended_readings(
     the true poses (N, 6) of geometry g: the inverse of `device_errors` (errors zero to
     rounding). `lvdt_range` defaults to g's. Raises ValueError if it does not converge."""
     poses = np.atleast_2d(np.asarray(poses, dtype=float))
-    q = np.where(active_mask(groups), np.asarray(q, dtype=float), 0.0)
+    q = np.where(active_mask(groups), np.asarray(q, dtype=float), NOMINAL)
     rng_ = g.lvdt_range if lvdt_range is None else lvdt_range
     n = len(poses)
     c = _Ctx(n, 0)

@@ -29,7 +29,9 @@ from calib.evaluation import Comparison
 from calib.extension import (
     BOUND_WIDTH,
     EXTENSION_NAMES,
+    LAYOUT_QUARTER_TURN,
     N_EXTENSION,
+    NOMINAL,
     active_mask,
     device_errors,
     extension_names,
@@ -55,9 +57,11 @@ log = logging.getLogger(__name__)
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class ExtensionEstimate:
-    """The extension parameters of an identification, over EXTENSION_NAMES (7): `active` those
-    of the selected groups (the others are out of the model), `free` the active ones not fixed;
-    `value` identified (nominal 0), `std` NaN when not free and inf when unidentifiable;
+    """The extension parameters of an identification, over EXTENSION_NAMES: `nominal` the values
+    the solve started from and held fixed ones at (`calib.extension.NOMINAL`, with the lower U
+    joint's layout the data chose), `active` those of the selected groups (the others are out
+    of the model), `free` the active ones not fixed; `value` identified, `std` NaN when not free
+    and inf when unidentifiable;
     `identifiable` as in `IdentificationResult`; `names_all`, `covariance_all`,
     `correlation_all` over every free parameter of the solve (the free ones of the 56 first);
     `weak` the extension parameters that are unidentifiable or whose standard deviation exceeds
@@ -65,6 +69,7 @@ class ExtensionEstimate:
 
     groups: tuple[str, ...]
     names: tuple[str, ...]
+    nominal: np.ndarray
     active: np.ndarray
     free: np.ndarray
     value: np.ndarray
@@ -215,7 +220,7 @@ def identify_extended(
     free = ~fixed56
     qfree = ~qfixed
     active = active_mask(groups)
-    q0 = np.zeros(N_EXTENSION)
+    q0 = NOMINAL.copy()
     nf, nq = int(free.sum()), int(qfree.sum())
     if nf + nq == 0:
         raise IdentificationError("every parameter is fixed: nothing to identify")
@@ -239,16 +244,29 @@ def identify_extended(
         ident_mod._check_count(int(np.sum(ok)), 4, nf + nq, left_out)
     rows, mu = rows[ok], mu.subset(ok)
 
-    def make() -> tuple[ExtendedFkProblem, np.ndarray, np.ndarray, np.ndarray]:
+    def make(qs: np.ndarray) -> tuple[ExtendedFkProblem, np.ndarray, np.ndarray, np.ndarray]:
         jinv = np.linalg.inv(pose_jacobian(space.reference, poses0))
         W = pose_error_whitening(space.reference, mu, jinv, opt.noise)
-        problem = ExtendedFkProblem(space, mu, p0, free, q0, qfree, groups, poses0, W, opt.noise)
-        x0 = np.concatenate([p0[free], q0[qfree]])
-        lo = np.concatenate([lower[free], (q0 - qw)[qfree]])
-        hi = np.concatenate([upper[free], (q0 + qw)[qfree]])
+        problem = ExtendedFkProblem(space, mu, p0, free, qs, qfree, groups, poses0, W, opt.noise)
+        x0 = np.concatenate([p0[free], qs[qfree]])
+        lo = np.concatenate([lower[free], (qs - qw)[qfree]])
+        hi = np.concatenate([upper[free], (qs + qw)[qfree]])
         return problem, x0, lo, hi
 
-    problem, sol = _solve(opt, make)
+    k = EXTENSION_NAMES.index("encoder.lower_axis")
+    layouts = [q0]
+    if qfree[k]:  # the lower U joint's layout is chosen by the data: both are solved
+        other = q0.copy()
+        other[k] = LAYOUT_QUARTER_TURN
+        layouts.append(other)
+    solved = [(_solve(opt, lambda qs=qs: make(qs)), qs) for qs in layouts]
+    (problem, sol), q0 = min(solved, key=lambda t: float(t[0][1].fun @ t[0][1].fun))
+    if len(solved) > 1:
+        log.info(
+            "lower U joint's layout: %s (pin 3 %.0f deg from the link's y)",
+            "yokes in phase" if q0[k] == NOMINAL[k] else "a quarter turn apart",
+            np.degrees(q0[k]),
+        )
     history = list(problem.history)
     final_cost = 0.5 * float(sol.fun @ sol.fun)
     if not history or history[-1] != final_cost:
@@ -277,6 +295,7 @@ def identify_extended(
     estimate = ExtensionEstimate(
         groups=groups,
         names=EXTENSION_NAMES,
+        nominal=q0,
         active=active,
         free=qfree,
         value=q_hat,
@@ -413,7 +432,7 @@ def extended_compare(
 ) -> Comparison:
     """Table I figures of m under the extended model: `before` with the extension at its nominal
     (0), `after` with the identified extension (rows where FK fails for either are left out)."""
-    eb = extended_pose_errors(before, np.zeros(N_EXTENSION), estimate.groups, m)
+    eb = extended_pose_errors(before, estimate.nominal, estimate.groups, m)
     ea = extended_pose_errors(after, estimate.value, estimate.groups, m, before.lvdt_range)
     ok = np.all(np.isfinite(eb), axis=1) & np.all(np.isfinite(ea), axis=1)
     return Comparison(

@@ -132,9 +132,10 @@ class IdentifyReport:
 def extension_summary(x: ExtensionEstimate) -> dict[str, Any]:
     """The `model_extension` section of the JSON document (only with `--model-extension`):
     the groups; per parameter of the selected groups its unit (m, rad, or 1 for dimensionless),
-    nominal (0), identified, std (null when fixed or unidentifiable), free, identifiable (null
-    when fixed) and weak; `weak` lists the weak ones (unidentifiable, std above the bound's
-    half-width, or |correlation| > 0.99 with another parameter: hold them with --fix), and
+    nominal (0, but encoder.lower_axis's layout), identified, std (null when fixed or
+    unidentifiable), free, identifiable (null when fixed) and weak; `weak` lists the weak ones
+    (unidentifiable, std above the bound's half-width, or |correlation| > 0.99 with another
+    parameter: hold them with --fix), and
     `correlated` the pairs with |correlation| > 0.95 that involve an extension parameter. The
     Table I figures of the document (`rms_after`, `holdout_rms_after`, ...) are those of the
     extended model."""
@@ -144,7 +145,7 @@ def extension_summary(x: ExtensionEstimate) -> dict[str, Any]:
             continue
         params[n] = {
             "unit": units_of(n),
-            "nominal": 0.0,
+            "nominal": float(x.nominal[i]),
             "identified": float(x.value[i]),
             "std": _num(x.std[i]) if x.free[i] else None,
             "free": bool(x.free[i]),

@@ -15,7 +15,7 @@ import pytest
 
 from calib import IdentifyOptions, forward_kinematics, identify, inverse_kinematics
 from calib.errors import IdentificationError, InputError
-from calib.evaluation import compare
+from calib.evaluation import compare, split_holdout
 from calib.extension import (
     EXTENSION_NAMES,
     GROUPS,
@@ -280,3 +280,80 @@ def test_cli_model_extension(tmp_path: Path) -> None:
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "sag" in bad.stderr
     bad = daq("identify", str(run), "--model-extension", "ujoint", "--method", "ik-residual")
     assert bad.returncode == 2 and "needs --method fk" in bad.stderr
+
+
+def paper_truth(g, fx) -> np.ndarray:
+    """The simulator's device effects in this model's parameters: exact for the U joints, the
+    encoder and the misalignment; to first order for the cross-axis terms (their antisymmetric
+    half is a turn about the link's axis) and for the LVDT's S-shaped error (least squares over
+    its range)."""
+    u, r = fx.u_joint_offsets, fx.inclinometer_misalignment.rotation
+    c = fx.inclinometer_cross_axis
+    ca, cb = c.alpha_from_beta, c.beta_from_alpha
+    R = g.lvdt_range
+    k = 1.5 * np.sqrt(3.0) * fx.lvdt_nonlinearity.fraction
+    x = np.linspace(-R, R, 2001)
+    m = x + k * (x**3 / R**2 - x)  # the reading of displacement x
+    s, cubic = np.linalg.lstsq(np.column_stack([m, m**3 / R**2]), x - m, rcond=None)[0]
+    return qvec(
+        ujoint__upper=u.upper,
+        ujoint__lower=u.lower,
+        encoder__lower_axis=fx.encoder_coupling.lower_axis,
+        incl__misalign_x=r[0],
+        incl__misalign_y=r[1],
+        incl__misalign_z=r[2] + (ca - cb) / 2,
+        incl__cross_axis=(ca + cb) / 2,
+        lvdt__scale=s,
+        lvdt__cubic=cubic,
+    )
+
+
+def test_model_is_the_simulated_device(rig) -> None:
+    """The readings of the simulator's device chain are this model's, to rounding."""
+    from sim_devices import effects as fx
+
+    sim = fx.Effects(
+        u_joint_offsets=fx.UJointOffsets(upper=0.4e-3, lower=-0.3e-3),
+        inclinometer_axes=fx.InclinometerAxes(),
+        inclinometer_misalignment=fx.InclinometerMisalignment(rotation=(0.002, -0.001, 0.003)),
+        inclinometer_cross_axis=fx.InclinometerCrossAxis(
+            alpha_from_beta=0.004, beta_from_alpha=0.004
+        ),
+        encoder_coupling=fx.EncoderCoupling(lower_axis=1.5),
+    )
+    truth = true_geometry(rig, ErrorModel(), np.random.default_rng(8))
+    x = sample_postures(rig, 40, np.random.default_rng(9))
+    theirs = fx.device_signals(truth, x, 0.0, sim)
+    q = qvec(
+        ujoint__upper=0.4e-3,
+        ujoint__lower=-0.3e-3,
+        encoder__lower_axis=1.5,
+        incl__misalign_x=0.002,
+        incl__misalign_y=-0.001,
+        incl__misalign_z=0.003,
+        incl__cross_axis=0.004,
+    )
+    mine = extended_readings(truth, q, x, ("ujoint", "encoder", "inclinometer"))
+    for a, b in zip(mine, theirs, strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+
+
+def test_goal_on_the_paper_preset() -> None:
+    """errors = "paper" (every effect of the simulator, the ones this model does not have
+    included): the extended model's hold-out RMS is at least 5x below the paper model's in every
+    component, and every extension parameter's true value lies within 4 sigma."""
+    from sim_devices.effects import preset
+    from sim_devices.synth import synthesize
+
+    g = RIGS["default"]()
+    c = synthesize(g, 250, 1, errors="paper")
+    m = c.measurements.subset(np.flatnonzero(c.valid))
+    train, hold = split_holdout(len(m), 0.3, 1)
+    paper = identify(g, m.subset(train))
+    ext = identify(g, m.subset(train), IdentifyOptions(extension=ALL))
+    rms_paper = compare(g, paper.identified, m.subset(hold)).after.rms
+    rms_ext = extended_compare(g, ext.identified, ext.extension, m.subset(hold)).after.rms
+    assert np.all(rms_paper > 5 * rms_ext), (rms_paper, rms_ext)
+    x = ext.extension
+    z = (x.value - paper_truth(g, preset("paper").effects)) / x.std
+    assert np.all(np.abs(z) < 4), dict(zip(EXTENSION_NAMES, z, strict=True))
