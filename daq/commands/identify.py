@@ -169,7 +169,7 @@ def print_extension(x: Any, console: Any) -> None:
 
     scale = {"m": (1e3, "mm"), "rad": (180.0 / math.pi, "deg"), "1": (1e6, "ppm")}
     t = Table(title=f"Model extension ({', '.join(x.groups)})", title_justify="left")
-    for head in ("parameter", "unit", "identified", "std", ""):
+    for head in ("parameter", "unit", "nominal", "identified", "std", ""):
         t.add_column(head, justify="left" if head in ("parameter", "unit", "") else "right")
     for i, name in enumerate(x.names):
         if not x.active[i]:
@@ -181,7 +181,7 @@ def print_extension(x: Any, console: Any) -> None:
             std, note = "unidentifiable", "weak"
         else:
             std, note = f"{x.std[i] * k:.4f}", "weak" if name in x.weak else ""
-        t.add_row(name, unit, f"{x.value[i] * k:.4f}", std, note)
+        t.add_row(name, unit, f"{x.nominal[i] * k:.4f}", f"{x.value[i] * k:.4f}", std, note)
     console.print(t)
     if x.weak:
         console.print(
