@@ -30,8 +30,6 @@ from daq.study.study_file import load_study
 from daq.study.task import columns, run_cell
 from tests.conftest import EXAMPLE
 
-pytestmark = pytest.mark.slow
-
 BIN = Path(sys.executable).parent
 STUDY = """\
 [study]
@@ -127,6 +125,7 @@ def test_seeds_depend_on_grid_coordinates_only(study_file: Path) -> None:
     assert cell_seeds(8, a) != cell_seeds(7, a)
 
 
+@pytest.mark.slow
 def test_one_worker_and_two_give_the_same_table(
     study_file: Path, reference: list[dict[str, Any]]
 ) -> None:
@@ -160,6 +159,7 @@ def _csv_rows(path: Path) -> list[dict[str, str]]:
     return rows
 
 
+@pytest.mark.slow
 def test_command_writes_the_table_and_figures(
     study_file: Path, reference: list[dict[str, Any]]
 ) -> None:
@@ -173,7 +173,7 @@ def test_command_writes_the_table_and_figures(
     )
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr == ""
-    assert "12 campaigns (8 calibrated) on 2 workers" in proc.stdout
+    assert "12 campaigns (8 calibrated, 8 converged) on 2 workers" in proc.stdout
     names = sorted(p.name for p in out.iterdir())
     assert names == ["error_sources.png", "holdout_rms.png", "study.csv", "study.json"]
     for png in ("error_sources.png", "holdout_rms.png"):
@@ -304,6 +304,7 @@ def cluster_dir(tmp_path: Path) -> Path:
     return d
 
 
+@pytest.mark.slow
 def test_a_study_runs_on_a_cluster_of_separate_processes(
     cluster_dir: Path, study_file: Path, reference: list[dict[str, Any]]
 ) -> None:
@@ -342,6 +343,7 @@ def test_a_study_runs_on_a_cluster_of_separate_processes(
         c.close()
 
 
+@pytest.mark.slow
 def test_a_worker_killed_in_mid_study_loses_no_result(
     cluster_dir: Path, study_file: Path, reference: list[dict[str, Any]]
 ) -> None:

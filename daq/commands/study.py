@@ -17,6 +17,7 @@ import contextlib
 import logging
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 from daq.commands import args as types
@@ -133,13 +134,15 @@ def run(args: argparse.Namespace) -> int:
     files[JSON_NAME] = results.to_json(rows, settings, summary).encode()
     files[CSV_NAME] = results.to_csv(rows).encode()
     write_report_dir(out, files)
-    console = make_console(100)
+    console = make_console(120)
     if not args.quiet:
         _print_answer(console, results.by_design(rows))
+    n_cal = sum(results.calibrated(r) for r in rows)
     n_ok = sum(r["status"] == "ok" for r in rows)
     print(
-        f"{shown(out_name)}: {len(rows)} campaigns ({n_ok} calibrated) on {n_running} workers in "
-        f"{summary['wall_s']:.1f} s ({summary['campaigns_per_s'] or 0:.2f} campaigns/s)"
+        f"{shown(out_name)}: {len(rows)} campaigns ({n_cal} calibrated, {n_ok} converged) "
+        f"on {n_running} workers in {summary['wall_s']:.1f} s "
+        f"({summary['campaigns_per_s'] or 0:.2f} campaigns/s)"
     )
     return 0
 
@@ -157,29 +160,23 @@ def _fmt(v: float | None) -> str:
 def _print_answer(console: Any, table: list[dict[str, Any]]) -> None:
     from rich.table import Table
 
-    t = Table(title="hold-out position RMS after calibration, mm (median, upper quartile)")
-    cols = (
-        "rig",
-        "errors",
-        "model",
-        "noise",
-        "strategy",
-        "postures",
-        "calibrated",
-        "median",
-        "q75",
+    t = Table(
+        title="hold-out position RMS after calibration, mm (median, upper quartile)",
+        title_justify="left",
     )
-    for col in cols:
+    cols = ("rig", "errors", "model", "noise", "strategy", "postures", "calibrated", "converged")
+    for col in (*cols, "median", "q75"):
         t.add_column(col, justify="left" if col in cols[:3] + ("strategy",) else "right")
     for r in table:
         t.add_row(
-            r["rig"],
+            Path(r["rig"]).stem,
             r["errors"],
             r["model_extension"],
             f"{r['noise']:g}",
             r["strategy"],
             str(r["postures"]),
             f"{r['calibrated']}/{r['replicates']}",
+            f"{r['converged']}/{r['replicates']}",
             _fmt(r["median_mm"]),
             _fmt(r["q75_mm"]),
         )

@@ -9,7 +9,8 @@
   position RMS before and after calibration for each of its values (median over the other
   dimensions' cells at the grid's largest posture count).
 
-Only the cells with a calibration (`status` ok) are drawn; a panel without any says so.
+Only the cells with a calibration (`results.calibrated`: converged or stopped at the identifier's
+evaluation limit) are drawn; a panel without any says so.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from daq.report.render import AFTER, BEFORE, render
+from daq.study.results import calibrated
 
 HOLDOUT_FIGURE = "holdout_rms.png"
 SOURCES_FIGURE = "error_sources.png"
@@ -34,7 +36,7 @@ SOURCE_KEYS = ("errors", "model_extension", "noise", "rig")
 
 
 def _ok(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    return [r for r in rows if r["status"] == "ok"]
+    return [r for r in rows if calibrated(r)]
 
 
 def _position(r: dict[str, Any], tag: str) -> float:

@@ -70,22 +70,31 @@ def comparable(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return [{k: v for k, v in r.items() if k not in VARYING} for r in rows]
 
 
+def calibrated(row: dict[str, Any]) -> bool:
+    """True if the cell has a calibration: converged (`status` ok), or stopped by the
+    identifier's evaluation limit with an estimate (`not converged`), which is kept, as a
+    campaign on the rig would keep it."""
+    return row.get("holdout_after_position_mm") is not None
+
+
 def by_design(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """The study's answer in short: for each rig, error setting, model extension, noise level,
-    strategy and posture count (in grid order), how many of its replicates were calibrated and
-    the median and the upper quartile of their hold-out position RMS after calibration (mm)."""
+    strategy and posture count (in grid order), how many of its replicates were calibrated (and
+    of those, how many converged) and the median and the upper quartile of their hold-out
+    position RMS after calibration (mm)."""
     groups: dict[tuple, list[dict[str, Any]]] = {}
     for r in rows:
         key = tuple(r[k] for k in DESIGN_KEYS)
         groups.setdefault(key, []).append(r)
     out = []
     for key, members in groups.items():
-        ok = [r["holdout_after_position_mm"] for r in members if r["status"] == "ok"]
+        ok = [r["holdout_after_position_mm"] for r in members if calibrated(r)]
         q = np.percentile(ok, [50, 75]) if ok else [None, None]
         out.append(
             {
                 **dict(zip(DESIGN_KEYS, key, strict=True)),
                 "calibrated": len(ok),
+                "converged": sum(r["status"] == "ok" for r in members),
                 "replicates": len(members),
                 "median_mm": None if q[0] is None else float(q[0]),
                 "q75_mm": None if q[1] is None else float(q[1]),
