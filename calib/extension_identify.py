@@ -259,9 +259,17 @@ def identify_extended(
         other = q0.copy()
         other[k] = LAYOUT_QUARTER_TURN
         layouts.append(other)
-    solved = [(_solve(opt, lambda qs=qs: make(qs)), qs) for qs in layouts]
+    # with two layouts, each is tried by Gauss-Newton alone (the wrong one rarely converges: it
+    # is not worth the fallback's time) and the better converged fit kept; should neither
+    # converge, the nominal layout is solved with the fallback
+    tried = [
+        (_solve(opt, lambda qs=qs: make(qs), fallback=len(layouts) == 1), qs) for qs in layouts
+    ]
+    solved = [(r, qs) for r, qs in tried if r is not None]
+    if not solved:
+        solved = [(_solve(opt, lambda: make(q0)), q0)]
     (problem, sol), q0 = min(solved, key=lambda t: float(t[0][1].fun @ t[0][1].fun))
-    if len(solved) > 1:
+    if len(layouts) > 1:
         log.info(
             "lower U joint's layout: %s (pin 3 %.0f deg from the link's y)",
             "yokes in phase" if q0[k] == NOMINAL[k] else "a quarter turn apart",
@@ -366,8 +374,9 @@ def _weak(
     return tuple(out)
 
 
-def _solve(opt: ident_mod.IdentifyOptions, make):
-    """Gauss-Newton first (solver auto, linear loss), else least_squares from a fresh problem."""
+def _solve(opt: ident_mod.IdentifyOptions, make, fallback: bool = True):
+    """Gauss-Newton first (solver auto, linear loss), else least_squares from a fresh problem;
+    None when Gauss-Newton gives way and `fallback` is False."""
     from scipy.optimize import least_squares
 
     problem, x0, lo, hi = make()
@@ -385,6 +394,9 @@ def _solve(opt: ident_mod.IdentifyOptions, make):
         )
         if fast.fallback is None:
             return problem, fast
+        if not fallback:
+            log.info("Gauss-Newton gave way (%s): this layout is not kept", fast.fallback)
+            return None
         log.info("Gauss-Newton gives way to least_squares: %s", fast.fallback)
         problem, x0, lo, hi = make()
     sol = least_squares(
