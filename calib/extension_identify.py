@@ -12,6 +12,9 @@ way), the row filtering and the statistics are those of `calib.identification`, 
 parameters together; the results for the 56 go where the paper model's go and the extension's
 into `ExtensionEstimate`.
 
+With `encoder.lower_axis` free, the two layouts of the lower U joint (`calib.extension`) are
+each solved by Gauss-Newton and the better converged fit is kept.
+
 Not supported: the ik-residual method (the encoder model needs the full computed pose).
 """
 
@@ -191,7 +194,7 @@ class ExtendedFkProblem(ident_mod._FkProblem):
 def split_fixed(
     patterns: tuple[str, ...], groups: tuple[str, ...]
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Masks of the fixed parameters (56,) and fixed extension parameters (7,) from name
+    """Masks of the fixed parameters (56,) and fixed extension parameters (N_EXTENSION,) from name
     patterns over both; a pattern that selects nothing raises InputError."""
     ext = extension_names(groups)
     names = PARAMETER_NAMES + ext
