@@ -428,6 +428,7 @@ GOOD_GRID = '[grid]\nrigs = ["rig.toml"]\npostures = [20]\n'
             "grid.model_extensions",
             "needs identify.method = 'fk'",
         ),
+        (GOOD_GRID + "[identify]\nmax_evaluations = 0\n", "identify.max_evaluations", "greater"),
         ("[grid\n", "", "TOML"),
     ],
 )

@@ -86,7 +86,10 @@ def shared_settings(study: Any) -> Any:
         },
         limits=sp.workspace.limits(),
         options=IdentifyOptions(
-            method=sp.identify.method, fixed=tuple(sp.identify.fix), loss=sp.identify.loss
+            method=sp.identify.method,
+            fixed=tuple(sp.identify.fix),
+            loss=sp.identify.loss,
+            max_nfev=sp.identify.max_evaluations,
         ),
         holdout_postures=sp.study.holdout_postures,
     )

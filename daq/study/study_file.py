@@ -18,7 +18,9 @@ ends in `_deg`):
   `criterion`, `grid.lvdt_levels`, `grid.phi_levels`), as in a campaign file;
 - `[workspace]`: the plan's limits, as in a campaign file;
 - `[identify]`: `method`, `loss`, `fix`, as in a campaign file (no hold-out fraction: the
-  hold-out set is `study.holdout_postures`).
+  hold-out set is `study.holdout_postures`), and `max_evaluations`, the identifier's limit of
+  function evaluations (100, as `daq identify`; a cell that reaches it keeps its estimate, with
+  the status `not converged`).
 
 `load_study(path)` reads, validates and resolves a study (the geometry files loaded); every
 problem is one `InputError` naming the file, the key, the value and what was expected.
@@ -132,6 +134,7 @@ class StudyIdentify(Strict):
     method: Literal[METHODS] = "fk"  # type: ignore[valid-type]
     loss: Literal[LOSSES] = "linear"  # type: ignore[valid-type]
     fix: list[Pattern] = Field(default_factory=list)
+    max_evaluations: Annotated[int, Field(ge=1, le=10_000)] = 100
 
     @field_validator("fix")
     @classmethod
