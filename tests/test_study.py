@@ -470,6 +470,8 @@ def test_error_settings_and_model_extensions_reach_the_simulator_and_identifier(
         '[study]\nholdout_postures = 20\n[grid]\nrigs = ["rig.toml"]\npostures = [40]\n'
         'errors = ["table1", "paper only encoder_coupling"]\n'
         'model_extensions = ["none", "encoder"]\n'
+        # a pattern of a group no cell identifies is left out (of the plan's too)
+        '[identify]\nfix = ["incl.misalign_z"]\n'
     )
     study = load_study(path)
     shared = shared_settings(study)

@@ -98,7 +98,7 @@ def _plan(shared: Shared, nominal: Geometry, strategy: str, count: int, seed: in
         criterion=p["criterion"],
         lvdt_levels=p["lvdt_levels"],
         phi_levels=p["phi_levels"],
-        fixed=shared.options.fixed,
+        fixed=_matching(shared.options.fixed, PARAMETER_NAMES),
     )
     return make_plan(PlanSpec(postures=req, limits=shared.limits), nominal).poses
 
@@ -167,17 +167,24 @@ def run_cell(cell: Cell, shared: Shared) -> dict[str, Any]:
 
 def _options(shared: Shared, cell: Cell) -> IdentifyOptions:
     """The study's identification options with the cell's model extension; a `fix` pattern
-    that names extension parameters only is left out of a cell whose model lacks them."""
+    that names extension parameters only is left out of a cell whose model lacks them (and out of
+    the plan's, which knows the paper's parameters only)."""
     groups = () if cell.model_extension == "none" else tuple(cell.model_extension.split(","))
-    names = PARAMETER_NAMES + extension_names(groups)
-    fixed = []
-    for pattern in shared.options.fixed:
+    fixed = _matching(shared.options.fixed, PARAMETER_NAMES + extension_names(groups))
+    return dataclasses.replace(shared.options, fixed=fixed, extension=groups)
+
+
+def _matching(patterns: tuple[str, ...], names: tuple[str, ...]) -> tuple[str, ...]:
+    """The patterns that select at least one of `names` (the study file's patterns were checked
+    against every parameter of the paper's and the extended model)."""
+    out = []
+    for pattern in patterns:
         try:
             match_names((pattern,), names)
         except InputError:
             continue
-        fixed.append(pattern)
-    return dataclasses.replace(shared.options, fixed=tuple(fixed), extension=groups)
+        out.append(pattern)
+    return tuple(out)
 
 
 def _finite(v: float) -> float | None:
