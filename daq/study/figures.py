@@ -95,21 +95,24 @@ def holdout_figure(rows: Sequence[dict[str, Any]]) -> bytes:
 
 
 def sources_figure(rows: Sequence[dict[str, Any]]) -> bytes:
-    """PNG of the hold-out RMS before and after by error source (see the module)."""
+    """PNG of the hold-out RMS before and after by error source (see the module): one panel of
+    horizontal bars a dimension, one pair of bars a value."""
     dims = [d for d in SOURCE_KEYS if len(_values(rows, d)) > 1] or ["errors"]
     ok = _ok(rows)
     top = max((r["postures"] for r in ok), default=None)
     at_top = [r for r in ok if r["postures"] == top]
+    sizes = [len(_values(rows, d)) for d in dims]
+    heights = [0.4 * n + 0.9 for n in sizes]
 
     def draw(fig: Figure) -> None:
-        for i, dim in enumerate(dims):
-            ax = fig.add_subplot(1, len(dims), i + 1)
+        axes = fig.subplots(len(dims), 1, squeeze=False, height_ratios=heights)[:, 0]
+        for ax, dim in zip(axes, dims, strict=True):
             ax.set_title(f"by {dim}, {top} postures" if top else f"by {dim}")
             values = _values(rows, dim)
             if not at_top:
                 ax.text(0.5, 0.5, "no calibration", ha="center", transform=ax.transAxes)
                 continue
-            x = np.arange(len(values))
+            y = np.arange(len(values))
             for shift, tag, colour, label in (
                 (-0.2, "holdout_before", BEFORE, "before"),
                 (0.2, "holdout_after", AFTER, "after"),
@@ -118,19 +121,19 @@ def sources_figure(rows: Sequence[dict[str, Any]]) -> bytes:
                     float(np.median([_position(r, tag) for r in at_top if r[dim] == v] or [np.nan]))
                     for v in values
                 ]
-                ax.bar(x + shift, med, width=0.4, color=colour, label=label)
-            ax.set_xticks(x, [_label(v) for v in values], fontsize=7)
-            ax.set_yscale("log")
-            if i == 0:
-                ax.set_ylabel("hold-out position RMS, mm")
-            ax.legend()
+                ax.barh(y + shift, med, height=0.4, color=colour, label=label)
+            ax.set_yticks(y, [_label(v) for v in values])
+            ax.invert_yaxis()
+            ax.set_xscale("log")
+            ax.legend(loc="lower right")
+        axes[-1].set_xlabel("hold-out position RMS (median), mm")
 
-    return render(3.6, draw, left_in=1.0, wspace=0.3)
+    return render(sum(heights) + 0.6, draw, left_in=3.1, hspace=0.6)
 
 
 def _label(v: Any) -> str:
     text = Path(v).stem if isinstance(v, str) and v.endswith(".toml") else str(v)
-    return text.replace(" without ", "\nwithout ").replace(" only ", "\nonly ")
+    return text
 
 
 def figures(rows: Sequence[dict[str, Any]]) -> dict[str, bytes]:
