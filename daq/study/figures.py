@@ -5,9 +5,9 @@
   each combination of rig, error setting, model extension and noise level;
 - `error_sources.png`: the effect of each error source: for each of the error setting, the model
   extension, the noise level and the rig (those the grid varies; the error setting alone when it
-  varies none), the hold-out
-  position RMS before and after calibration for each of its values (median over the other
-  dimensions' cells at the grid's largest posture count).
+  varies none), the hold-out position RMS before and after calibration for each of its values
+  (median over the other dimensions' cells at the grid's largest posture count). A grid of
+  `PRESET without EFFECT` settings shows what each effect costs.
 
 Only the cells with a calibration (`results.calibrated`: converged or stopped at the identifier's
 evaluation limit) are drawn; a panel without any says so.
