@@ -43,17 +43,17 @@ BENCHMARKS: list[tuple[str, list[str], float]] = [
     ("identify", ["--repeat", "3"], 240),
     ("plan", [], 60),
     ("margins", [], 60),
-    ("optimal_vs_random", ["--plans", "2", "--truths", "5"], 120),
+    ("optimal_vs_random", ["--plans", "2", "--truths", "3"], 120),
     ("recorder", [], 60),
     ("transport", ["--seconds", "30"], 200),
     (
         "campaign",
         ["--part", "both", "--postures", "10000", "--strategy", "random", "--no-identify"]
-        + ["--stop-after", "60", "--seconds", "30", "--baseline-seconds", "5"],
+        + ["--stop-after", "45", "--seconds", "30", "--baseline-seconds", "5"],
         300,
     ),
-    ("replay", [], 120),
-    ("study", ["--campaigns", "16"], 120),
+    ("replay", ["--repeat", "1"], 120),
+    ("study", ["--campaigns", "12"], 120),
 ]
 
 
