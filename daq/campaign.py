@@ -423,12 +423,12 @@ def load_campaign(path: str | Path, overrides: Sequence[Override] = ()) -> Campa
     return _resolve(load_toml(path), path, tuple(overrides))
 
 
-def loads_campaign(text: str, source: str | Path) -> Campaign:
+def loads_campaign(text: str, source: str | Path, overrides: Sequence[Override] = ()) -> Campaign:
     """Read a campaign from TOML text (a recorded `Campaign.text()`); `source` names it and
-    anchors its relative paths."""
+    anchors its relative paths; `overrides` as `load_campaign`'s."""
     from calib.files import parse_toml
 
-    return _resolve(parse_toml(text, str(source)), Path(source), ())
+    return _resolve(parse_toml(text, str(source)), Path(source), tuple(overrides))
 
 
 def _read_rig_file(path: Path) -> dict[str, Any]:

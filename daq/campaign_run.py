@@ -26,7 +26,7 @@ import os
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import h5py
 import numpy as np
@@ -52,7 +52,11 @@ from daq.runtime import (
     Settle,
     roles_from_drivers,
 )
+from drivers.clock import Clock, wall_map
 from sequencer.plan import Plan
+
+if TYPE_CHECKING:
+    from daq.rig_runtime import TransportFactory
 
 log = logging.getLogger(__name__)
 
@@ -193,10 +197,16 @@ async def execute(
     on_progress: Callable[[Progress], None] | None = None,
     observers: Sequence[RunObserver] = (),
     control: RunControl | None = None,
+    clock: Clock | None = None,
+    make_transport: TransportFactory | None = None,
+    attrs: dict[str, Any] | None = None,
 ) -> Outcome:
     """Measure the plan's postures not yet in `out` (all of them for a new run). For an adaptive
     campaign `plan` is its first stage; `rest` its second when a resumed run has it already (else
-    it is planned after the first stage, on the intermediate identification, and recorded)."""
+    it is planned after the first stage, on the intermediate identification, and recorded).
+
+    `clock` and `make_transport` replace the rig's own (a replay's, `daq.replay`); `attrs`
+    are root attributes of a new run file beside (or instead of) those of `layout`."""
     from daq.rig_runtime import connect
     from daq.simulated import truth_text
 
@@ -208,7 +218,7 @@ async def execute(
         else []
     )
     prior_valid = int(np.sum(recorded.valid)) if recorded is not None else 0
-    conn = await connect(campaign.rig)
+    conn = await connect(campaign.rig, clock, make_transport=make_transport)
     locks: list[int] = []
     rec: Recorder | None = None
     runtime: CampaignRuntime | None = None
@@ -222,6 +232,7 @@ async def execute(
         roles = roles_from_drivers(conn.drivers, kinds)
         transports = {n: t.kind for n, t in campaign.rig.spec.transports.items()}
         lay = layout(campaign, transports, truth_text(campaign.rig))
+        lay = dataclasses.replace(lay, attrs={**lay.attrs, **(attrs or {})})
         if resume:
             # another daq run writing it holds the lock: refused before anything is touched
             os.close(lock_run_file(out))
@@ -230,6 +241,7 @@ async def execute(
             rec = Recorder.create(out, lay)
             _record_plan(rec, plan)
             rec.set_attr("planned", total)
+            rec.set_attr("wall_map", json.dumps(_wall_map_of(conn.clock)))
         locks.append(lock_run_file(out))  # held while this run writes the file
         done = rec.n_postures
         runtime = CampaignRuntime(
@@ -300,6 +312,16 @@ async def execute(
         for fd in locks:
             os.close(fd)
         await conn.close()
+
+
+def _wall_map_of(clock: Any) -> dict[str, Any]:
+    """What a replay needs to stamp as this run did: the clock's wall map (wall time at clock
+    0, clock seconds a wall second) and whether the clock was stepped."""
+    return {
+        "offset": wall_map(clock).wall_of(0.0),
+        "speed": float(clock.speed),
+        "stepped": bool(getattr(clock, "stepped", False)),
+    }
 
 
 class BehindWatch:

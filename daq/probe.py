@@ -70,7 +70,7 @@ async def probe(
             for ch in driver.channels:
                 rate = _rate(before[dev_name][ch], health[ch])
                 r = driver.latest(ch)
-                unit = "rad" if ch in ("alpha", "beta", "phi") else "m"
+                unit = getattr(driver, "unit", "")
                 rows.append(
                     {
                         "device": dev_name,

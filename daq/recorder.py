@@ -311,6 +311,7 @@ def can_columns() -> list[Column]:
     return [
         Column("t_clock", "f8", (), "s"),
         Column("t_host", "f8", (), "s"),
+        Column("stamp", "f8", (), "s"),  # the frame's own timestamp (source wall time; 0: none)
         Column("id", "u4"),
         Column("flags", "u1"),  # bit 0 extended id, bit 1 sent by us, bit 2 error frame
         Column("dlc", "u1"),
@@ -323,6 +324,7 @@ def serial_columns() -> list[Column]:
     return [
         Column("t_clock", "f8", (), "s"),
         Column("t_host", "f8", (), "s"),
+        Column("flags", "u1"),  # bit 1 sent by us
         Column("length", "u1"),
         Column("data", "u1", (64,)),
     ]

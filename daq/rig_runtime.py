@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import json
 import logging
 import math
@@ -37,7 +38,7 @@ import stat
 import subprocess
 import sys
 import tempfile
-from collections.abc import Coroutine
+from collections.abc import Callable, Coroutine
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -53,9 +54,11 @@ from drivers.registry import check_settings, factory
 from drivers.serial_transport import SerialTransport
 from drivers.settings import SettingsError
 from drivers.stepped import SteppedClock, SteppedLoop
+from drivers.transport import Transport
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
+TransportSpec = CanTransportSpec | SerialTransportSpec
 
 
 class ConnectedRig:
@@ -65,7 +68,7 @@ class ConnectedRig:
 
     def __init__(self, rig: Rig, clock: Clock) -> None:
         self.rig, self.clock = rig, clock
-        self.transports: dict[str, CanTransport | SerialTransport] = {}
+        self.transports: dict[str, Transport] = {}
         self.drivers: dict[str, Driver] = {}
         self.sim: Any = None
         self.child: subprocess.Popen[bytes] | None = None
@@ -296,10 +299,32 @@ def run_loop(rig: Rig, main: Coroutine[Any, Any, T], endpoints: dict | None = No
         return runner.run(main)
 
 
+def live_transport(
+    rig: Rig, endpoints: dict[str, Any] | None, name: str, spec: TransportSpec, clock: Clock
+) -> Transport:
+    """The transport a rig file's `transports.NAME` describes (or a served simulator's
+    endpoints for it); a serial port that does not exist is bad input (no retries)."""
+    if isinstance(spec, CanTransportSpec):
+        return CanTransport(name, endpoints["can"] if endpoints else spec.bus_config(), clock)
+    port = endpoints["serial"] if endpoints else spec.port
+    if not os.path.lexists(port):
+        raise InputError(str(rig.path), f"transports.{name}.port", f"{port} does not exist")
+    return SerialTransport(name, port, clock, baudrate=spec.baudrate)
+
+
+TransportFactory = Callable[[str, "TransportSpec", Clock], Transport]
+
+
 async def connect(
-    rig: Rig, clock: Clock | None = None, endpoints: dict[str, Any] | None = None
+    rig: Rig,
+    clock: Clock | None = None,
+    endpoints: dict[str, Any] | None = None,
+    make_transport: TransportFactory | None = None,
 ) -> ConnectedRig:
     """Open every transport and driver of the rig (starting its simulator when asked to).
+
+    `make_transport(name, spec, clock)` replaces the rig's own transports (a replay's); no
+    simulator is started then.
 
     `endpoints` (from `daq sim serve`) overrides the transports with a running simulator's, and
     sets the clock's speed to its `speed` (unless `clock` is given).
@@ -318,7 +343,9 @@ async def connect(
     clock = clock or rig_clock(rig, endpoints)
     conn = ConnectedRig(rig, clock)
     try:
-        if endpoints is None and spec.backend == "sim":
+        if make_transport is not None:
+            pass  # the traffic comes from elsewhere (a replay): no simulator, no endpoints
+        elif endpoints is None and spec.backend == "sim":
             from daq.simulated import InProcessSim
 
             conn.sim = InProcessSim(rig, clock, Path(conn.workdir.name))
@@ -327,18 +354,10 @@ async def connect(
         elif endpoints is None and spec.backend == "sim-process":
             conn.child, endpoints = await _spawn_serve(rig, Path(conn.workdir.name))
         conn.endpoints = endpoints
+        make = make_transport or functools.partial(live_transport, rig, endpoints)
         for name, t in spec.transports.items():
-            key = f"transports.{name}"
-            if isinstance(t, CanTransportSpec):
-                cfg = endpoints["can"] if endpoints else t.bus_config()
-                tr: CanTransport | SerialTransport = CanTransport(name, cfg, clock)
-            else:
-                assert isinstance(t, SerialTransportSpec)
-                port = endpoints["serial"] if endpoints else t.port
-                if not os.path.lexists(port):  # a wrong path is bad input: no retries
-                    raise InputError(str(rig.path), f"{key}.port", f"{port} does not exist")
-                tr = SerialTransport(name, port, clock, baudrate=t.baudrate)
-                key = f"{key}.port"
+            key = f"transports.{name}" + (".port" if t.kind == "serial" else "")
+            tr = make(name, t, clock)
             try:
                 await tr.open()
             except ConnectError as exc:

@@ -31,7 +31,6 @@ import contextlib
 import dataclasses
 import logging
 import math
-import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -43,6 +42,7 @@ from daq.fault_policy import FaultPolicy
 from daq.observers import Observers, RunObserver
 from daq.recorder import Column, Recorder
 from daq.run_control import RunControl
+from drivers.clock import wall_map
 from drivers.events import HealthEvent, Reading, Recovered, SequenceGap, Stale
 from drivers.tap import RawRecord
 
@@ -193,6 +193,7 @@ class CampaignRuntime:
         self.observers = Observers(list(observers), record=self.event)
         self.control = control or RunControl()
         self.clock = conn.clock
+        self._wall = wall_map(conn.clock)
         self.servo = conn.drivers[roles.servo]
         self.on_progress = on_progress
         self.progress = Progress()
@@ -251,11 +252,17 @@ class CampaignRuntime:
             self.rec.add("events", row)
             self.observers.event(row)
 
+    def host_time(self) -> float:
+        """The wall time of a record the runtime makes, through the clock's wall map (as the
+        frames' stamps: on the stepped clock, the wall time the run would have had in real
+        time; in a replay, the original run's)."""
+        return self._wall.wall_of(self.clock.now())
+
     def event(self, kind: str, source: str, detail: str) -> None:
         """Record a runtime event (start, stop, fault, retry, pause, resume, guard stop...)."""
         row = {
             "t_clock": self.clock.now(),
-            "t_host": time.time(),
+            "t_host": self.host_time(),
             "kind": kind,
             "source": source,
             "posture": self._posture,
@@ -278,8 +285,9 @@ class CampaignRuntime:
                     {
                         "t_clock": r.t_clock,
                         "t_host": r.t_host,
+                        "stamp": r.stamp,
                         "id": r.can_id,
-                        "flags": 2 if r.direction == "tx" else 0,
+                        "flags": (2 if r.direction == "tx" else 0) | int(r.extended),
                         "dlc": len(r.data),
                         "data": data,
                     },
@@ -294,6 +302,7 @@ class CampaignRuntime:
                         {
                             "t_clock": r.t_clock,
                             "t_host": r.t_host,
+                            "flags": 2 if r.direction == "tx" else 0,
                             "length": len(chunk),
                             "data": data,
                         },
@@ -315,7 +324,7 @@ class CampaignRuntime:
             "trajectory",
             {
                 "t_clock": self.clock.now(),
-                "t_host": time.time(),
+                "t_host": self.host_time(),
                 "move": move,
                 "sliders": np.asarray(q, dtype=float),
                 "kind": kind,
@@ -599,7 +608,7 @@ class CampaignRuntime:
             "valid": bool(valid),
             "plan_index": move.index,
             "t_clock": self.clock.now(),
-            "t_host": time.time(),
+            "t_host": self.host_time(),
             "settle_s": settle_s,
             "retries": retries,
             "quality": quality,

@@ -181,10 +181,13 @@ class DriverBase:
         stuck_samples: int = 0,
         max_step: float | None = None,
         seq_bits: int = 8,
+        unit: str,
     ) -> None:
+        """unit: the SI unit of every channel's value ("m", "rad"), carried by each Reading."""
         _check_base(period, stale_periods, stuck_samples, max_step, seq_bits)
         self.name = name
         self.channels = channels
+        self.unit = unit
         self.clock = clock
         self.period = float(period)
         self.stale_periods = float(stale_periods)
@@ -366,7 +369,9 @@ class DriverBase:
         if valid:
             h.valid_samples += 1
             h.last_good = value
-        r = Reading(self.name, ch, float(value), raw, t_clock, t_host, valid, status, t_src)
+        r = Reading(
+            self.name, ch, float(value), raw, t_clock, t_host, valid, status, t_src, self.unit
+        )
         self._publish(r)
         return r
 

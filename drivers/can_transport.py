@@ -55,6 +55,7 @@ from drivers.connect import (
 )
 from drivers.stepped import SteppedLoop, stepped_loop
 from drivers.tap import RawRecord, Taps
+from drivers.transport import Subscribers, TransportHealth
 
 __all__ = ["CanTransport", "ConnectError", "FrameHandler", "TransportError", "source_time"]
 
@@ -108,8 +109,48 @@ class FrameHandler(Protocol):
     def on_transport_down(self, detail: str, t_clock: float, t_host: float) -> None: ...
 
 
+def frame_record(
+    transport: str, direction: str, msg: can.Message, t_host: float, t_clock: float
+) -> RawRecord:
+    """The raw record of one frame, with its own stamp (the source's wall time)."""
+    return RawRecord(
+        transport,
+        "can",
+        direction,  # type: ignore[arg-type]
+        t_host,
+        t_clock,
+        bytes(msg.data),
+        msg.arbitration_id,
+        stamp=float(msg.timestamp or 0.0),
+        extended=bool(msg.is_extended_id),
+    )
+
+
+def deliver(
+    subscribers: Subscribers,
+    taps: Taps,
+    name: str,
+    clock: Clock,
+    batch: Iterable[can.Message],
+    t_clock: float,
+    t_host: float,
+) -> None:
+    """Hand received frames to their taps and subscribers, and their source times to the
+    watchers as evidence (shared by every CAN transport, live or replayed)."""
+    for msg in batch:
+        if taps:
+            taps.emit(frame_record(name, "rx", msg, t_host, t_clock))
+        for h in subscribers.of(msg.arbitration_id):
+            h.on_frame(msg, t_clock, t_host)
+        t_source = source_time(msg, clock)
+        subscribers.evidence(t_clock if t_source is None else t_source, t_clock, t_host)
+
+
 class CanTransport:
-    """One python-can bus shared by the drivers of the devices on it."""
+    """One python-can bus shared by the drivers of the devices on it (a `drivers.transport`
+    Transport)."""
+
+    kind = "can"
 
     def __init__(
         self,
@@ -126,8 +167,7 @@ class CanTransport:
         self.policy = policy or RetryPolicy()
         self.taps = Taps(name)
         self.bus: can.BusABC | None = None
-        self._handlers: dict[int, list[FrameHandler]] = {}
-        self._all: list[FrameHandler] = []
+        self.subscribers = Subscribers()
         self._thread: threading.Thread | None = None
         self._stepped: SteppedLoop | None = None  # polled by a stepped loop instead of a thread
         self._stop = threading.Event()
@@ -136,7 +176,6 @@ class CanTransport:
         self.frames_tx = 0
         self.last_rx: float | None = None  # clock time of the last frame handed to the drivers
         self.heard: float | None = None  # clock time until which the bus had nothing more
-        self._watchers: list[Any] = []  # handlers with `evidence` and `next_deadline`
         self.error: str | None = None
 
     @property
@@ -145,13 +184,18 @@ class CanTransport:
 
     def subscribe(self, ids: Iterable[int] | None, handler: FrameHandler) -> None:
         """Deliver frames with these arbitration ids (None: every frame) to handler."""
-        if callable(getattr(handler, "evidence", None)) and handler not in self._watchers:
-            self._watchers.append(handler)
-        if ids is None:
-            self._all.append(handler)
-            return
-        for i in ids:
-            self._handlers.setdefault(int(i), []).append(handler)
+        self.subscribers.add(ids, handler)
+
+    def health(self) -> TransportHealth:
+        return {
+            "kind": "can",
+            "endpoint": endpoint(self.config),
+            "connected": self.bus is not None and self.error is None,
+            "rx": self.frames_rx,
+            "tx": self.frames_tx,
+            "last_rx": self.last_rx,
+            "error": self.error,
+        }
 
     async def _attempt(self, remaining: float) -> can.BusABC:
         """One try at opening the bus within `remaining` clock seconds."""
@@ -269,35 +313,15 @@ class CanTransport:
         t_clock = self.clock.now()
         self.frames_rx += len(batch)
         self.last_rx = t_clock
-        for msg in batch:
-            if self.taps:
-                self.taps.emit(
-                    RawRecord(
-                        self.name, "can", "rx", t_host, t_clock, bytes(msg.data), msg.arbitration_id
-                    )
-                )
-            for h in self._handlers.get(msg.arbitration_id, ()):
-                h.on_frame(msg, t_clock, t_host)
-            for h in self._all:
-                h.on_frame(msg, t_clock, t_host)
-            t_source = source_time(msg, self.clock)
-            if t_source is None:
-                t_source = t_clock
-            for h in self._watchers:  # the frame's time is evidence of silence elsewhere
-                if t_source > h.next_deadline:
-                    h.next_deadline = h.evidence(t_source, t_clock, t_host)
+        deliver(self.subscribers, self.taps, self.name, self.clock, batch, t_clock, t_host)
         self._quiet(max(until, t_clock))
 
     def _down(self, detail: str) -> None:
         self.error = detail
         log.error("CAN transport %s failed: %s", self.name, detail)
         t_clock, t_host = self.clock.now(), time.time()
-        seen: set[int] = set()
-        for hs in [*self._handlers.values(), self._all]:
-            for h in hs:
-                if id(h) not in seen:
-                    seen.add(id(h))
-                    h.on_transport_down(detail, t_clock, t_host)
+        for h in self.subscribers.unique():
+            h.on_transport_down(detail, t_clock, t_host)
 
     def send(self, msg: can.Message) -> None:
         """Send one frame (stamped with the wall time if it carries no stamp); a failing bus is
@@ -313,17 +337,7 @@ class CanTransport:
             raise TransportError(f"{self.what}: send failed: {exc}") from None
         self.frames_tx += 1
         if self.taps:
-            self.taps.emit(
-                RawRecord(
-                    self.name,
-                    "can",
-                    "tx",
-                    time.time(),
-                    self.clock.now(),
-                    bytes(msg.data),
-                    msg.arbitration_id,
-                )
-            )
+            self.taps.emit(frame_record(self.name, "tx", msg, time.time(), self.clock.now()))
 
     async def close(self) -> None:
         """Stop the reader thread (waiting for it at most 2 s, without blocking the loop) and

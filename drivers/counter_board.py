@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import can
 
 from drivers.base import DriverBase
-from drivers.can_transport import CanTransport, source_time
+from drivers.can_transport import source_time
 from drivers.clock import Clock
 from drivers.conversions import unwrap
 from drivers.dbc import load_database
@@ -33,6 +33,7 @@ from drivers.settings import (
     one_of,
     validated,
 )
+from drivers.transport import Transport
 
 _COUNTER = {
     "lines_per_rev": Setting(integer(1), "encoder lines a revolution"),
@@ -62,7 +63,7 @@ class CounterBoard(DriverBase):
     def __init__(
         self,
         name: str,
-        transport: CanTransport,
+        transport: Transport,
         clock: Clock,
         *,
         channels: Sequence[str],
@@ -73,6 +74,7 @@ class CounterBoard(DriverBase):
         rate_hz: float = 1000.0,
         stale_periods: float = 5.0,
         max_step: float | None = None,
+        unit: str,
     ) -> None:
         if len(frames) != len(channels):
             raise ValueError(f"{name}: {len(channels)} channels but {len(frames)} frames")
@@ -85,6 +87,7 @@ class CounterBoard(DriverBase):
             period=1.0 / rate_hz,
             stale_periods=stale_periods,
             max_step=max_step,
+            unit=unit,
         )
         db = load_database()
         self._msgs = {
@@ -125,7 +128,7 @@ class CounterBoard(DriverBase):
 @validated(SLIDER_SETTINGS)
 def slider_encoders(
     name: str,
-    transport: CanTransport,
+    transport: Transport,
     clock: Clock,
     *,
     lines_per_rev: int = 625,
@@ -158,13 +161,14 @@ def slider_encoders(
         rate_hz=rate_hz,
         stale_periods=stale_periods,
         max_step=max_step_m,
+        unit="m",
     )
 
 
 @validated(ROTARY_SETTINGS)
 def rotary_encoder(
     name: str,
-    transport: CanTransport,
+    transport: Transport,
     clock: Clock,
     *,
     lines_per_rev: int = 32000,
@@ -190,4 +194,5 @@ def rotary_encoder(
         rate_hz=rate_hz,
         stale_periods=stale_periods,
         max_step=max_step_rad,
+        unit="rad",
     )

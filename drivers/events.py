@@ -33,6 +33,7 @@ class Reading:
     valid: bool
     status: Status = "ok"
     t_source: float | None = None
+    unit: str = ""  # the value's SI unit ("m", "rad"), set by the driver from its channel
 
 
 @dataclasses.dataclass(frozen=True, slots=True)

@@ -16,7 +16,7 @@ from collections.abc import Mapping
 import can
 
 from drivers.base import DriverBase
-from drivers.can_transport import CanTransport, source_time
+from drivers.can_transport import source_time
 from drivers.clock import Clock
 from drivers.conversions import inclination_from_code, inclination_linear
 from drivers.dbc import load_database
@@ -37,6 +37,7 @@ from drivers.settings import (
     table_of,
     validated,
 )
+from drivers.transport import Transport
 
 SETTINGS = {
     "adc_bits": ADC_BITS,
@@ -59,7 +60,7 @@ class Inclinometer(DriverBase):
     def __init__(
         self,
         name: str,
-        transport: CanTransport,
+        transport: Transport,
         clock: Clock,
         *,
         adc_bits: int = 16,
@@ -86,6 +87,7 @@ class Inclinometer(DriverBase):
             stale_periods=stale_periods,
             stuck_samples=stuck_samples,
             max_step=max_step_rad,
+            unit="rad",
         )
         self.adc_bits, self.range_v, self.law = adc_bits, range_v, law
         self.scale = {

@@ -12,7 +12,7 @@ from __future__ import annotations
 import can
 
 from drivers.base import DriverBase
-from drivers.can_transport import CanTransport, source_time
+from drivers.can_transport import source_time
 from drivers.clock import Clock
 from drivers.conversions import code_to_volts
 from drivers.dbc import load_database
@@ -30,6 +30,7 @@ from drivers.settings import (
     nonzero,
     validated,
 )
+from drivers.transport import Transport
 
 LVDT_RANGE_M = 0.0127  # the HCA 500 LVDT: +/-0.5 in
 DEFAULT_VOLTS_PER_M = 5.0 / LVDT_RANGE_M  # +/-5 V over the +/-12.7 mm of the LVDT
@@ -61,7 +62,7 @@ class LvdtAnalog(DriverBase):
     def __init__(
         self,
         name: str,
-        transport: CanTransport,
+        transport: Transport,
         clock: Clock,
         *,
         adc_bits: int = 16,
@@ -82,6 +83,7 @@ class LvdtAnalog(DriverBase):
             period=1.0 / rate_hz,
             stale_periods=stale_periods,
             max_step=max_step_m,
+            unit="m",
         )
         self.adc_bits, self.range_v = adc_bits, range_v
         self.volts_per_m, self.offset_v = volts_per_m, offset_v

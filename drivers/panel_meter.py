@@ -24,8 +24,8 @@ from drivers.base import DriverBase
 from drivers.clock import Clock
 from drivers.conversions import parse_panel_line
 from drivers.lvdt_analog import LVDT_RANGE_M, beyond_range
-from drivers.serial_transport import SerialTransport
 from drivers.settings import CHANNEL, FINITE, LVDT_RANGE, RATE, STALE, STEP, validated
+from drivers.transport import Transport
 
 MAX_LINE = 64
 _PREFIX = re.compile(rb"^[+-]\d{0,3}(\.\d{0,3})?$")  # what a reading cut short looks like
@@ -77,7 +77,7 @@ class PanelMeter(DriverBase):
     def __init__(
         self,
         name: str,
-        transport: SerialTransport,
+        transport: Transport,
         clock: Clock,
         *,
         update_hz: float = 50.0,
@@ -95,6 +95,7 @@ class PanelMeter(DriverBase):
             stale_periods=stale_periods,
             max_step=max_step_m,
             seq_bits=0,
+            unit="m",
         )
         self.channel = channel
         self.offset = offset_m
@@ -102,7 +103,7 @@ class PanelMeter(DriverBase):
         self._buf = b""
         self._synced = False  # the first line after (re)opening may be partial
         self.transport = transport
-        transport.subscribe(self)
+        transport.subscribe(None, self)
 
     def on_bytes(self, data: bytes, t_clock: float, t_host: float) -> None:
         self._buf += data

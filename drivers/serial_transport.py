@@ -20,6 +20,7 @@ import logging
 import os
 import stat
 import time
+from collections.abc import Iterable
 from typing import Protocol
 
 import serial
@@ -27,6 +28,7 @@ import serial
 from drivers.clock import Clock
 from drivers.connect import PermanentError, RetryPolicy, open_with_retries
 from drivers.tap import RawRecord, Taps
+from drivers.transport import Subscribers, TransportHealth
 
 log = logging.getLogger(__name__)
 
@@ -40,7 +42,10 @@ class ByteHandler(Protocol):
 
 
 class SerialTransport:
-    """One serial port, read by the event loop, reconnecting after failures."""
+    """One serial port, read by the event loop, reconnecting after failures (a
+    `drivers.transport` Transport: any number of subscribers get every chunk)."""
+
+    kind = "serial"
 
     def __init__(
         self,
@@ -58,16 +63,32 @@ class SerialTransport:
         self.reconnect_period = reconnect_period
         self.policy = policy or RetryPolicy()
         self.taps = Taps(name)
-        self.handler: ByteHandler | None = None
+        self.subscribers = Subscribers()
         self._ser: serial.Serial | None = None
         self._reconnect: asyncio.Task[None] | None = None
         self._closing = False
         self.bytes_rx = 0
+        self.bytes_tx = 0
+        self.error: str | None = None
         self.last_rx: float | None = None  # clock time of the last bytes handed to the driver
         self.connected = False
 
-    def subscribe(self, handler: ByteHandler) -> None:
-        self.handler = handler
+    def subscribe(self, ids: Iterable[int] | None, handler: ByteHandler) -> None:
+        """Deliver every chunk of bytes received to handler (a serial line has no ids: None)."""
+        if ids is not None:
+            raise ValueError(f"serial transport {self.name!r}: a serial line has no message ids")
+        self.subscribers.add(None, handler)
+
+    def health(self) -> TransportHealth:
+        return {
+            "kind": "serial",
+            "endpoint": f"serial port {self.port}",
+            "connected": self.connected,
+            "rx": self.bytes_rx,
+            "tx": self.bytes_tx,
+            "last_rx": self.last_rx,
+            "error": self.error,
+        }
 
     def _open_port(self) -> None:
         path = os.path.realpath(self.port) if os.path.islink(self.port) else self.port
@@ -120,13 +141,15 @@ class SerialTransport:
         self.last_rx = t_clock
         if self.taps:
             self.taps.emit(RawRecord(self.name, "serial", "rx", t_host, t_clock, data))
-        if self.handler is not None:
-            self.handler.on_bytes(data, t_clock, t_host)
+        for h in self.subscribers.all:
+            h.on_bytes(data, t_clock, t_host)
 
-    def write(self, data: bytes) -> None:
+    def send(self, data: bytes) -> None:
+        """Write bytes to the port (OSError when it is not connected)."""
         if self._ser is None:
             raise OSError(f"{self.name}: not connected")
         self._ser.write(data)
+        self.bytes_tx += len(data)
         if self.taps:
             self.taps.emit(
                 RawRecord(self.name, "serial", "tx", time.time(), self.clock.now(), data)
@@ -144,8 +167,9 @@ class SerialTransport:
     def _lost(self, detail: str) -> None:
         self._drop()
         log.warning("serial transport %s lost: %s", self.name, detail)
-        if self.handler is not None:
-            self.handler.on_transport_down(detail, self.clock.now(), time.time())
+        self.error = detail
+        for h in self.subscribers.all:
+            h.on_transport_down(detail, self.clock.now(), time.time())
         if not self._closing and (self._reconnect is None or self._reconnect.done()):
             self._reconnect = asyncio.get_running_loop().create_task(self._reconnect_loop())
 
@@ -157,8 +181,9 @@ class SerialTransport:
             except (OSError, serial.SerialException, PermanentError):
                 continue
             log.info("serial transport %s reconnected", self.name)
-            if self.handler is not None:
-                self.handler.on_transport_up(self.clock.now(), time.time())
+            self.error = None
+            for h in self.subscribers.all:
+                h.on_transport_up(self.clock.now(), time.time())
             return
 
     async def close(self) -> None:

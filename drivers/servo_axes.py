@@ -14,10 +14,11 @@ from collections.abc import Sequence
 import can
 
 from drivers.base import DriverBase
-from drivers.can_transport import CanTransport, source_time
+from drivers.can_transport import source_time
 from drivers.clock import Clock
 from drivers.dbc import load_database
 from drivers.settings import RATE, STALE, Setting, integer, validated
+from drivers.transport import Transport
 
 SETTINGS = {
     "n_axes": Setting(integer(1, 6), "number of axes (the DBC has six)"),
@@ -33,7 +34,7 @@ class ServoAxes(DriverBase):
     def __init__(
         self,
         name: str,
-        transport: CanTransport,
+        transport: Transport,
         clock: Clock,
         *,
         n_axes: int = 6,
@@ -41,7 +42,9 @@ class ServoAxes(DriverBase):
         stale_periods: float = 5.0,
     ) -> None:
         channels = tuple(f"axis{i}" for i in range(1, n_axes + 1))
-        super().__init__(name, channels, clock, period=1.0 / status_hz, stale_periods=stale_periods)
+        super().__init__(
+            name, channels, clock, period=1.0 / status_hz, stale_periods=stale_periods, unit="m"
+        )
         db = load_database()
         self._cmd = [db.get_message_by_name(f"SERVO_CMD{i}") for i in range(1, n_axes + 1)]
         status = [db.get_message_by_name(f"SERVO_STATUS{i}") for i in range(1, n_axes + 1)]

@@ -29,6 +29,7 @@ import math
 import selectors
 import time
 from collections.abc import Callable, Iterator
+from typing import Any
 
 EXPECT_IO_WAIT = 0.05  # real seconds at most to wait for an expected answer on a descriptor
 HOLD_SLICE = 0.01  # real seconds per wait while an answer from a thread is awaited
@@ -63,7 +64,7 @@ class _SteppingSelector(selectors.DefaultSelector):  # type: ignore[misc,valid-t
             events = super().select(wait if loop.holds else None)
             loop.advance(time.monotonic() - start)
             return events
-        loop.advance(timeout)
+        loop.jump(timeout)
         return []
 
 
@@ -83,10 +84,40 @@ class SteppedLoop(asyncio.SelectorEventLoop):
     def time(self) -> float:
         return self._now
 
+    # asyncio runs every timer due within its clock's resolution (1 ns) at once, early: on
+    # simulated time that would make a run's times depend on which other timers stopped the
+    # loop nearby. Here a timer runs at its own time exactly (the resolution is one ulp of now).
+    @property
+    def _clock_resolution(self) -> float:
+        return math.ulp(self._now)
+
+    @_clock_resolution.setter
+    def _clock_resolution(self, value: float) -> None:
+        pass  # set by the base class; the property above decides
+
     def advance(self, dt: float) -> None:
         if dt > 0:
             self._now += dt
             self.jumps += 1
+
+    def jump(self, timeout: float) -> None:
+        """Move the time to the next timer, `timeout` from now: to that timer's time exactly
+        (`now + (when - now)` may miss `when` by a rounding), so that the times of a run do
+        not depend on the jumps that led there."""
+        scheduled = getattr(self, "_scheduled", None)
+        if scheduled:
+            when = scheduled[0].when()
+            if when > self._now and abs(when - (self._now + timeout)) <= 1e-9 * max(1.0, when):
+                self._now = when
+                self.jumps += 1
+                return
+        self.advance(timeout)
+
+    def advance_to(self, t: float) -> None:
+        """Move the time forward to `t` (a poller whose next delivery is due within the clock's
+        resolution delivers at its own time exactly, as the loop runs a timer that close)."""
+        if t > self._now:
+            self._now = t
 
     def add_poller(self, poll: Callable[[], int]) -> None:
         """Call `poll()` before every jump of time; it returns how many things it delivered (it
@@ -114,17 +145,24 @@ class SteppedLoop(asyncio.SelectorEventLoop):
 
 class FixedWallMap:
     """The stamps of a stepped clock: the wall time a frame would have had if the run had kept
-    real time from its start (a fixed offset; the host's wall clock does not enter)."""
+    real time from its start (a fixed offset; the host's wall clock does not enter). `offset`
+    (default: the wall time now) and `speed` (clock seconds a wall second) give another run's
+    map: a replay's clock stamps as the original run's did."""
 
-    def __init__(self, clock: SteppedClock) -> None:
+    def __init__(self, clock: Any, offset: float | None = None, speed: float = 1.0) -> None:
         self.clock = clock
-        self._offset = time.time()
+        self._offset = time.time() if offset is None else float(offset)
+        self.speed = float(speed)
 
     def wall_of(self, t_clock: float) -> float:
-        return self._offset + t_clock
+        if self.speed == 1.0:
+            return self._offset + t_clock
+        return self._offset + t_clock / self.speed
 
     def clock_of(self, t_wall: float) -> float:
-        return t_wall - self._offset
+        if self.speed == 1.0:
+            return t_wall - self._offset
+        return (t_wall - self._offset) * self.speed
 
     def age(self, stamp: float) -> float:
         """Seconds (in stamp terms) since a stamp was taken."""
@@ -141,13 +179,20 @@ class SteppedClock:
     speed = 1.0
     stepped = True
 
-    def __init__(self, loop: SteppedLoop | None = None) -> None:
+    def __init__(
+        self, loop: SteppedLoop | None = None, wall: tuple[float, float] | None = None
+    ) -> None:
+        """wall: (offset, speed) of another run's wall map (a replay's), else from now."""
         loop = loop or asyncio.get_running_loop()
         if not isinstance(loop, SteppedLoop):
             raise TypeError("a stepped clock needs a SteppedLoop")
         self.loop = loop
         self._t0 = loop.time()
-        self.wall_map = FixedWallMap(self)
+        self.wall_map = FixedWallMap(self, *wall) if wall else FixedWallMap(self)
+
+    def loop_time(self, t_clock: float) -> float:
+        """The loop's time at which this clock reads `t_clock` (for `loop.call_at`)."""
+        return t_clock + self._t0
 
     def now(self) -> float:
         return self.loop.time() - self._t0

@@ -26,6 +26,8 @@ class RawRecord:
     t_clock: float
     data: bytes
     can_id: int = -1
+    stamp: float = 0.0  # a frame's own timestamp (wall seconds at its source; 0: none)
+    extended: bool = False  # a frame with a 29-bit id
 
 
 TapListener = Callable[[RawRecord], None]

@@ -72,7 +72,7 @@ class QuietBus:
 
 
 def make(clock: StepClock, channels=("a", "b")) -> DriverBase:
-    d = DriverBase("dev", channels, clock, period=PERIOD, stale_periods=20)
+    d = DriverBase("dev", channels, clock, period=PERIOD, stale_periods=20, unit="m")
     d.transport = QuietBus(clock)  # type: ignore[attr-defined]
     return d
 

@@ -114,13 +114,11 @@ def temp_files(d: Path) -> list[str]:
 # -- commands forked from this process ------------------------------------------------------------
 
 
-def fork_daq(argv: Sequence[str], cwd: Path, stderr: Path, done: Path | None = None) -> int:
-    """`daq.cli.main(argv)` in a forked child with stderr on `stderr`; returns its pid. With
-    `done`, the child writes there the `time.monotonic()` at which `main` returned."""
+def fork_daq(argv: Sequence[str], cwd: Path, stderr: Path) -> int:
+    """`daq.cli.main(argv)` in a forked child with stderr on `stderr`; returns its pid."""
     pid = os.fork()
     if pid == 0:  # the child: never returns, whatever signal comes when
         status = 99
-        returned_at = None
         try:
             os.chdir(cwd)
             fd = os.open(stderr, os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
@@ -134,14 +132,11 @@ def fork_daq(argv: Sequence[str], cwd: Path, stderr: Path, done: Path | None = N
             from daq.cli import main
 
             status = main(list(argv))
-            returned_at = time.monotonic()
         except BaseException:
             status = 98
         finally:
             try:
                 signal.signal(signal.SIGINT, signal.SIG_IGN)  # a late SIGINT cannot escape now
-                if done is not None and returned_at is not None:
-                    done.write_text(repr(returned_at))
             finally:
                 os._exit(status)
     return pid
@@ -279,21 +274,19 @@ def test_sigint_during_save_exits_130_with_the_file_intact(big_run: Path, tmp_pa
         if len(seen) == INTERRUPT_POINTS:
             break
         shutil.copyfile(big_run, run)
-        err, done = tmp_path / "err.txt", tmp_path / "done.txt"
-        done.unlink(missing_ok=True)
-        pid = fork_daq(SAVE, tmp_path, err, done)
+        err = tmp_path / "err.txt"
+        pid = fork_daq(SAVE, tmp_path, err)
         if not wait_for_temp(tmp_path, pid):  # over before this process looked: no point
             assert wait_status(pid) == 0, err.read_text()
             continue
         time.sleep(float(rng.uniform(0.0, window * 0.7)))
-        during = bool(temp_files(tmp_path))  # else the write is over: not a point of this test
-        sent_at = time.monotonic()
         os.kill(pid, signal.SIGINT)
+        # the temporary file still there once the signal was sent: it came before the rename
+        # (else the write may have been over already: not a point of this test)
+        during = bool(temp_files(tmp_path))
         status = wait_status(pid)
         if not during:
             continue
-        if status == 0 and float(done.read_text()) < sent_at:
-            continue  # the save and the command ended between the look and the signal: no point
         assert status == 130, err.read_text()
         assert err.read_text() == "daq: error: interrupted\n"
         assert temp_files(tmp_path) == []  # the interrupted write removed its temporary file

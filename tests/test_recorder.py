@@ -54,6 +54,7 @@ def test_rows_streams_and_strings_round_trip(tmp_path: Path) -> None:
                 {
                     "t_clock": i,
                     "t_host": i,
+                    "stamp": 0.0,
                     "id": 0x100 + i,
                     "flags": 0,
                     "dlc": 8,
@@ -108,8 +109,8 @@ WRITER = textwrap.dedent(
     rec = Recorder.create(sys.argv[1], layout())
     for i in range(100000):
         for k in range(50):
-            rec.add("raw/can/bus", {"t_clock": i, "t_host": k, "id": k, "flags": 0, "dlc": 8,
-                                    "data": np.zeros(8)})
+            rec.add("raw/can/bus", {"t_clock": i, "t_host": k, "stamp": 0.0, "id": k, "flags": 0,
+                                    "dlc": 8, "data": np.zeros(8)})
         rec.add_posture(posture_row(i))
         print(i, flush=True)
     """

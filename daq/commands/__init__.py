@@ -10,6 +10,7 @@ COMMANDS = (
     "inspect",
     "probe",
     "sim_serve",
+    "replay",
     "report",
     "study",
     # further commands register here

@@ -38,84 +38,21 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     s.set_defaults(func=run)
 
 
-def _plan(campaign: Any) -> Any:
-    from sequencer import PlanError
-    from sequencer.plan import make_plan
-
-    try:
-        plan = make_plan(campaign.plan_spec(), campaign.nominal)
-    except PlanError as exc:
-        raise campaign.plan_error(exc) from None
-    return plan
-
-
 def _resumed(path: Path) -> tuple[Any, Any, Any]:
     """The campaign and plan of a run file to resume; refuses what cannot be resumed."""
-    import numpy as np
-
     from calib import InputError
-    from daq.campaign import loads_campaign
-    from daq.campaign_run import plan_rows, recorded_plan, recorded_text
-    from daq.runfile import read_run
-    from sequencer import PlanError
+    from daq.recorded_run import recorded_campaign
 
-    run = read_run(path)
-    if run.attrs.get("source") != "daq run":
-        raise InputError(str(path), "source", "is not a run of daq run; nothing to resume")
-    text = recorded_text(path, "campaign")
-    source = run.attrs.get("campaign_path", str(path))
-    try:
-        campaign = loads_campaign(text, source)
-    except InputError as exc:
-        if exc.source != str(source):
-            raise  # a file the recorded campaign names (its rig, geometry, postures)
-        where = "/campaign" + (f" {exc.key}" if exc.key else "")
-        raise InputError(str(path), where, exc.message) from None
-    plan = _plan(campaign)
-    poses, moves, sliders = recorded_plan(path)
-    k = len(plan)
-    rows, setpoints = plan_rows(plan)
-    first = moves < k if plan.stage == "first" else np.ones(len(moves), dtype=bool)
-    same = (
-        poses.shape[0] >= k
-        and np.array_equal(poses[:k], np.array([r["pose"] for r in rows]))
-        and np.array_equal(moves[first], np.array([s["move"] for s in setpoints]))
-        and np.array_equal(sliders[first], np.array([s["sliders"] for s in setpoints]))
-        and (plan.stage == "first" or poses.shape[0] == k)
-    )
-    if not same:
-        raise InputError(
-            str(path), "/plan", "the campaign it records no longer gives the same plan"
-        )
-    total = campaign.spec.postures.count if plan.stage == "first" else k
-    if len(run.measurements) >= total and run.attrs.get("state") == "complete":
+    rec = recorded_campaign(path, "resume")
+    campaign, plan = rec.campaign, rec.plan
+    total = campaign.spec.postures.count if plan.stage == "first" else len(plan)
+    if len(rec.run.measurements) >= total and rec.run.attrs.get("state") == "complete":
         raise InputError(
             str(path), "/postures", f"the run is finished ({total} of {total} postures)"
         )
     # every posture in, but stopped before its end (the way home, the identification): a resume
     # finishes those
-    rest = None
-    if plan.stage == "first" and poses.shape[0] > k:
-        # the second stage was planned: plan it again from the same first-stage postures
-        from calib import IdentificationError
-        from daq.adapt import second_stage
-
-        try:
-            rest = second_stage(
-                campaign, plan, run.measurements.subset(np.arange(k)), run.valid[:k]
-            )
-        except (IdentificationError, PlanError) as exc:
-            raise InputError(str(path), "/plan", f"the second stage: {exc}") from None
-        rows2, setpoints2 = plan_rows(rest, offset=k)
-        if not (
-            np.array_equal(poses[k:], np.array([r["pose"] for r in rows2]))
-            and np.array_equal(moves[~first], np.array([s["move"] for s in setpoints2]))
-            and np.array_equal(sliders[~first], np.array([s["sliders"] for s in setpoints2]))
-        ):
-            raise InputError(
-                str(path), "/plan", "the recorded second stage is not planned again the same"
-            )
-    return campaign, plan, rest
+    return campaign, plan, rec.rest
 
 
 def run(args: argparse.Namespace) -> int:
@@ -146,7 +83,9 @@ def run(args: argparse.Namespace) -> int:
         campaign = load_campaign(path, overrides)
         out = Path(args.out) if args.out else Path(campaign.spec.campaign.output)
         check_outputs([Output(out, "--out")], inputs=list(campaign.inputs), force=args.force)
-        plan = _plan(campaign)
+        from daq.recorded_run import plan_of
+
+        plan = plan_of(campaign)
         rest = None
 
     total = campaign.spec.postures.count if plan.stage == "first" else len(plan)
@@ -205,7 +144,7 @@ def run(args: argparse.Namespace) -> int:
         )
         report, calibration = None, ""
         if campaign.spec.identify.enabled and not args.no_identify:
-            report, calibration = _identify(out, campaign, quiet=args.quiet)
+            report, calibration = identify_run(out, campaign, quiet=args.quiet)
     except BaseException as exc:
         if tele is not None:
             tele.ended(exc)
@@ -217,7 +156,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _identify(out: Path, campaign: Any, *, quiet: bool) -> tuple[Any, str]:
+def identify_run(out: Path, campaign: Any, *, quiet: bool) -> tuple[Any, str]:
     """Identify on the run's valid postures; prints Table I; returns the report and the name
     of the calibration saved under /calibration/."""
     from calib import IdentificationError, IdentifyOptions, InputError
