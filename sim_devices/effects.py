@@ -39,7 +39,9 @@ settings class whose defaults are the magnitudes of the "paper" preset, and is o
   which nothing else of the rig moves by more than a few thousandths of a degree.
 - `lvdt_nonlinearity` (LvdtNonlinearity): the LVDT's reading departs from a straight line by an
   S-shaped error whose largest value is `fraction` (0.25 %) of its full range (+/-12.7 mm), that
-  is 32 um: the Schaevitz HCA's data-sheet non-linearity (+/-0.25 % of full range output).
+  is 32 um: the non-linearity DC-operated LVDTs of this class are commonly specified with
+  (+/-0.25 % of full range output; an engineering figure, not checked against the HCA 500's
+  own data sheet).
 - `link_sag` (LinkSag): the link bends under its own weight as a beam pinned at both ends; the
   inclinometer, `sensor_at` (0.08 m) below the upper joint, reads the bent link's slope there,
   which leans towards the vertical by q / (24 EI) (L^3 - 6 L x^2 + 4 x^3), q = m g sin(tilt) / L.

@@ -62,6 +62,9 @@ log = logging.getLogger(__name__)
 # s: ticks due within this of the clock's now are due (a clock that jumps to the tick's time can
 # land a rounding error short of it, and would otherwise be asked for ever to wait for nothing)
 TIME_EPS = 1e-9
+# s of rig time: while a servo reference moves, the device's signals with effects are solved at
+# most this often (`SimRig._device_signals`)
+MOVING_SOLVE = 0.1
 
 
 class FramePort(Protocol):
@@ -180,7 +183,7 @@ class SimRig:
         self._fx = config.effects
         self._approach = np.zeros(6)
         self._phi: float | None = None
-        self._signals_at: tuple[np.ndarray, float, np.ndarray, tuple, float] | None = None
+        self._signals_at: tuple | None = None
         self.t = 0.0
         self.ticks = 0
         db = load_database()
@@ -281,20 +284,34 @@ class SimRig:
             motor[None], self._approach[None], np.array([self.t]), self._fx
         )[0]
 
-    def _device_signals(self) -> None:
+    def _device_signals(self, moving: bool = False) -> None:
         """With effects: the true pose with its thermal growth and what the device's sensors
-        measure there (`sim_devices.effects`), computed again when the tracked pose has changed
-        or a second of rig time has passed (the drift is slow)."""
+        measure there (`sim_devices.effects`). Solved exactly whenever the tracked pose has
+        changed with the references at rest (settling, sampling), and at least once a second
+        (the drift is slow); while a reference moves, at most every MOVING_SOLVE s of rig time,
+        the readings in between following the tracker's with the effects' part of the last
+        solve (nothing is measured in motion, the settle detection only watches it end)."""
         if not self._fx.active:
             return
         pose = self._tracker.pose
         last = self._signals_at
-        if last is None or not np.array_equal(last[0], pose) or self.t - last[1] >= 1.0:
+        age = math.inf if last is None else self.t - last[1]
+        same = last is not None and np.array_equal(last[0], pose)
+        if age >= (MOVING_SOLVE if moving else 1.0) or not (same or moving):
             t = np.array([self.t])
             grown = effects.platform_pose(pose[None], t, self._fx)[0]
             sig = effects.device_signals(self.truth, grown[None], t, self._fx)
             readings = (float(sig.lvdt[0]), float(sig.alpha[0]), float(sig.beta[0]))
-            last = self._signals_at = (pose.copy(), self.t, grown, readings, float(sig.phi[0]))
+            base = np.array(self._tracker.readings)
+            last = (pose.copy(), self.t, grown, readings, float(sig.phi[0]), base)
+            self._signals_at = last
+        elif not same:  # moving: the tracker's readings plus the effects' part of the last solve
+            t = np.array([self.t])
+            self.pose = effects.platform_pose(pose[None], t, self._fx)[0]
+            r = np.array(self._tracker.readings) + (np.array(last[3]) - last[5])
+            self._readings = (float(r[0]), float(r[1]), float(r[2]))
+            self._phi = float(pose[5] + (last[4] - last[0][5]))
+            return
         self.pose, self._readings, self._phi = last[2].copy(), last[3], last[4]
 
     def _update_pose(self) -> None:
@@ -315,7 +332,7 @@ class SimRig:
                 return
         self.pose = self._tracker.pose
         self._readings = self._tracker.readings
-        self._device_signals()
+        self._device_signals(moving)
         self._ok_sliders = lam
 
     def _overtravel(self, name: str, what: str) -> None:
