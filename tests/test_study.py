@@ -485,3 +485,39 @@ def test_error_settings_and_model_extensions_reach_the_simulator_and_identifier(
     assert (extended["n_free"], coupled["n_free"]) == (57, 56)
     assert extended["n_valid"] == coupled["n_valid"]  # the same campaign, identified twice
     assert extended["holdout_after_phi_deg"] < coupled["holdout_after_phi_deg"]
+
+
+@pytest.mark.slow
+def test_sigint_stops_the_study_and_its_cluster(tmp_path: Path) -> None:
+    """SIGINT in mid-study: exit status 130, one line, no output, no worker left."""
+    shutil.copy(EXAMPLE, tmp_path / "hexaslide.toml")
+    study = tmp_path / "long.toml"
+    study.write_text(
+        STUDY.replace('"rig.toml"', '"hexaslide.toml"').replace("seeds = 2", "seeds = 50")
+    )
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [str(BIN / "daq"), "study", str(study), "--out", str(out), "--workers", "2"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        workers: list[psutil.Process] = []
+        while len(workers) < 2 and time.monotonic() < deadline:  # the nannies and their workers
+            assert proc.poll() is None, proc.communicate()
+            workers = psutil.Process(proc.pid).children(recursive=True)
+            time.sleep(0.2)
+        time.sleep(2.0)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130
+    assert err == "daq: error: interrupted\n"
+    assert not out.exists()
+    psutil.wait_procs(workers, timeout=10)
+    assert not [w.pid for w in workers if w.is_running() and w.status() != psutil.STATUS_ZOMBIE]

@@ -44,27 +44,18 @@ def client_for(scheduler: str | None, n_workers: int, *, verbose: int = 0) -> It
     """A Dask client: of a new `LocalCluster` of `n_workers` processes (closed on exit, its
     workers with it), or of the running cluster at `scheduler` (left running). Dask's own
     INFO lines (workers starting and leaving) are shown with `verbose` > 1 only."""
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     # importing distributed set its loggers' levels from Dask's configuration
     logging.getLogger("distributed").setLevel(logging.INFO if verbose > 1 else logging.WARNING)
 
     if scheduler is None:
-        with (
-            LocalCluster(
-                n_workers=n_workers,
-                threads_per_worker=1,
-                processes=True,
-                host=LOCAL_HOST,
-                dashboard_address=None,
-                # the scheduler's HTTP endpoints (health, metrics; no dashboard) on a free port
-                # of 127.0.0.1, never on 8787 of every interface
-                scheduler_kwargs={"dashboard": False, "dashboard_address": f"{LOCAL_HOST}:0"},
-                silence_logs=logging.ERROR,
-            ) as cluster,
-            Client(cluster) as client,
-        ):
-            yield client
+        cluster = _local_cluster(n_workers)
+        try:
+            with Client(cluster) as client:
+                yield client
+        finally:
+            cluster.close()
         return
     try:
         client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
@@ -72,6 +63,37 @@ def client_for(scheduler: str | None, n_workers: int, *, verbose: int = 0) -> It
         raise InputError("--scheduler", scheduler, f"cannot connect: {exc}") from None
     with client:
         yield client
+
+
+def _local_cluster(n_workers: int) -> Any:
+    """A new LocalCluster on 127.0.0.1; one interrupted while starting (SIGINT, SIGTERM) is
+    closed here, its started workers with it, before the interruption goes on (left to Dask's
+    own exit handler, its close fails loudly at the interpreter's exit)."""
+    from distributed import LocalCluster
+    from distributed.deploy.spec import SpecCluster
+
+    before = set(SpecCluster._instances)
+    try:
+        return LocalCluster(
+            n_workers=n_workers,
+            threads_per_worker=1,
+            processes=True,
+            host=LOCAL_HOST,
+            dashboard_address=None,
+            # the scheduler's HTTP endpoints (health, metrics; no dashboard) on a free port
+            # of 127.0.0.1, never on 8787 of every interface
+            scheduler_kwargs={"dashboard": False, "dashboard_address": f"{LOCAL_HOST}:0"},
+            silence_logs=logging.ERROR,
+        )
+    except BaseException:
+        # the startup's own tasks, cut short, would each log "Task exception was never
+        # retrieved" on the way out: the interruption is the one line the user sees
+        logging.getLogger("asyncio").setLevel(logging.CRITICAL)
+        for started in set(SpecCluster._instances) - before:
+            with contextlib.suppress(Exception):
+                started.close(timeout=10)
+            SpecCluster._instances.discard(started)
+        raise
 
 
 def run_cells(
