@@ -4,6 +4,11 @@ The default errors resemble what the paper's Table I shows before calibration: t
 sits about 35 mm off in y (and a few mm in x, z) from where the nominal model puts it relative to
 the device, the platform's joint pattern is turned by a quarter degree about z', and every other
 parameter carries a random error of millimetre or milliradian size.
+
+Only geometric errors live here (the identifier's 54 + 2 parameters); what the paper's model
+cannot describe - U-joint offsets, what the inclinometer and the encoder really measure, sensor
+non-linearities, the sliders' lead error and backlash, thermal drift - is in
+`sim_devices.effects` (preset "paper": these errors and every effect).
 """
 
 from __future__ import annotations
