@@ -283,6 +283,15 @@ def main() -> None:
             goal=("<=", GOAL_LINEARITY),
             how=f"best CPU times {a.cpu:.3f} s at 1,000 and {b.cpu:.3f} s at {ik_big:,}",
         )
+        if per > GOAL_LINEARITY:
+            opt = IdentifyOptions(method="ik-residual")
+            p_small = profile_fk(nominal, campaigns[1000], options=opt, top=5)
+            p_big = profile_fk(nominal, campaigns[ik_big], options=opt, top=5)
+            figs.figures[-1].note = (
+                f"where the time goes (cProfile of one more run of each): at 1,000 {p_small}; "
+                f"at {ik_big:,} {p_big}"
+            )
+            print("ik-residual linearity missed; " + figs.figures[-1].note)
         ia, ib = a.result.n_iterations, b.result.n_iterations
         figs.add(
             f"ik-residual: CPU per posture and iteration at {ik_big:,} over that at 1,000",
@@ -320,11 +329,11 @@ def main() -> None:
     finish(figs, args.json)
 
 
-def profile_fk(nominal, m, top: int = 8) -> str:
-    """cProfile of one fk identification: the functions with the most own time, as text."""
+def profile_fk(nominal, m, top: int = 8, options: IdentifyOptions | None = None) -> str:
+    """cProfile of one identification (fk by default): the functions with the most own time."""
     prof = cProfile.Profile()
     prof.enable()
-    identify(nominal, m)
+    identify(nominal, m) if options is None else identify(nominal, m, options)
     prof.disable()
     st = pstats.Stats(prof)
     total = st.total_tt
