@@ -53,7 +53,7 @@ BENCHMARKS: list[tuple[str, list[str], float]] = [
         300,
     ),
     ("replay", ["--repeat", "1"], 120),
-    ("study", ["--campaigns", "12"], 120),
+    ("study", ["--campaigns", "24"], 120),
 ]
 
 
