@@ -199,15 +199,20 @@ def _copy(src: Path, dst: Path) -> None:
             fout.write(block)
 
 
-def write_bytes(path: str | Path, data: bytes) -> None:
-    """Write `data` to `path` atomically (checked first with `check_outputs`)."""
+def write_bytes(path: str | Path, data: bytes) -> int:
+    """Write `data` to `path` atomically (checked first with `check_outputs`); returns the
+    written file's inode (taken before it was renamed into place: by the time the caller looks
+    at `path`, someone else may have replaced it)."""
     with atomic_output(path) as tmp, open(tmp, "xb") as fh:
         fh.write(data)
+        inode = os.fstat(fh.fileno()).st_ino
+    return inode
 
 
-def write_text(path: str | Path, text: str) -> None:
-    """Write UTF-8 `text` to `path` atomically (checked first with `check_outputs`)."""
-    write_bytes(path, text.encode("utf-8"))
+def write_text(path: str | Path, text: str) -> int:
+    """Write UTF-8 `text` to `path` atomically (checked first with `check_outputs`); returns
+    the written file's inode (see `write_bytes`)."""
+    return write_bytes(path, text.encode("utf-8"))
 
 
 def remove_if_same(path: Path, inode: int) -> None:

@@ -24,12 +24,12 @@ def synthesize_run(
 ) -> dict:
     """Write a synthetic campaign of the simulated rig to `out`; returns a short summary.
 
-    errors: "table1" (a true rig with Table-I-like errors) or "none" (truth = nominal).
+    errors: an error preset of the simulator ("table1": a true rig with Table-I-like errors,
+    "none": truth = nominal, "paper": table1's errors and every device-side effect).
     """
-    from sim_devices import ErrorModel, synthesize  # imported here: only simulated paths need it
+    from sim_devices import synthesize  # imported here: only simulated paths need it
 
-    model = ErrorModel() if errors == "table1" else ErrorModel.none()
-    camp = synthesize(nominal, n_postures, seed, errors=model)
+    camp = synthesize(nominal, n_postures, seed, errors=errors)
     write_run(
         out,
         nominal,
@@ -50,13 +50,84 @@ def fault_targets() -> tuple[dict[str, tuple[str, ...]], dict[str, int]]:
 
 
 def true_rig(rig: Any) -> Geometry:
-    """The true geometry of a rig file's simulator: the nominal with the errors of its preset,
-    drawn from its seed (every simulator of the same rig file builds the same one)."""
-    from sim_devices import ErrorModel, true_geometry
+    """The true geometry of a rig file's simulator: the nominal with the geometric errors of its
+    preset, drawn from its seed (every simulator of the same rig file builds the same one)."""
+    from sim_devices import true_geometry
 
     s = rig.spec.sim
-    model = ErrorModel() if s.errors == "table1" else ErrorModel.none()
+    model = rig_preset(rig).errors
     return true_geometry(rig.nominal, model, np.random.default_rng(s.seed))
+
+
+def rig_preset(rig: Any) -> Any:
+    """The geometric errors and the effects of a rig file's simulator: its `errors` preset with
+    its `[sim.effects]` table applied."""
+    from sim_devices.effects import from_table
+
+    s = rig.spec.sim
+    return from_table(s.errors, s.effects.table())
+
+
+# -- studies: campaigns in memory (`daq.study`) ------------------------------------------------
+
+STUDY_NOISE_FIELDS = ("servo_error", "slider_jitter", "lvdt_noise", "incl_noise_v", "phi_noise")
+
+
+def error_presets() -> tuple[str, ...]:
+    """The simulator's error presets (`errors = "..."` of a rig file or a study)."""
+    from sim_devices.effects import PRESETS
+
+    return tuple(PRESETS)
+
+
+def effect_names() -> tuple[str, ...]:
+    """The simulator's single effects, which an error setting may switch on or off."""
+    from sim_devices.effects import EFFECTS
+
+    return tuple(EFFECTS)
+
+
+def error_setting(name: str, how: str, effects: tuple[str, ...]) -> tuple[Any, Any]:
+    """(geometric error model, effects) of a preset, with `effects` switched off (`how` =
+    "without"), or only those on ("only"), or as it is ("")."""
+    from sim_devices.effects import preset
+
+    if how == "without":
+        p = preset(name, disable=effects)
+    elif how == "only":
+        p = preset(name, only=effects)
+    else:
+        p = preset(name)
+    return p.errors, p.effects
+
+
+def study_truth(nominal: Geometry, errors: Any, seed: int) -> Geometry:
+    """The true geometry of a study cell's rig: `nominal` with the geometric `errors` (an
+    error model of `error_setting`), drawn from `seed`."""
+    from sim_devices import true_geometry
+
+    return true_geometry(nominal, errors, np.random.default_rng(seed))
+
+
+def study_sensors(noise: float) -> Any:
+    """The simulator's default sensor model with its random errors scaled by `noise`."""
+    import dataclasses
+
+    from sim_devices.sensors import SensorModel
+
+    base = SensorModel()
+    return dataclasses.replace(base, **{f: getattr(base, f) * noise for f in STUDY_NOISE_FIELDS})
+
+
+def study_measure(
+    nominal: Geometry, truth: Geometry, effects: Any, poses: np.ndarray, seed: int, noise: float
+) -> tuple[Any, np.ndarray]:
+    """What the simulated rig records at the commanded `poses` (N, 6), visited in this order,
+    with `effects`: the measurements and the valid flags."""
+    from sim_devices.synth import synthesize_at
+
+    camp = synthesize_at(nominal, truth, poses, seed, sensors=study_sensors(noise), effects=effects)
+    return camp.measurements, camp.valid
 
 
 def truth_text(rig: Any) -> str | None:
@@ -132,6 +203,7 @@ def sim_config(rig: Any) -> Any:
         servo=ServoParams(control_error=s.noise.servo_error),
         faults=faults,
         u_joint_limit_deg=s.u_joint_limit_deg,
+        effects=rig_preset(rig).effects,
     )
 
 
@@ -217,8 +289,7 @@ async def serve(rig: Any, endpoints_path: Path, *, ready: asyncio.Event | None =
         "speed": s.speed,
         "rig": str(rig.path),
     }
-    write_text(endpoints_path, json.dumps(doc, indent=1))
-    written = endpoints_path.stat().st_ino
+    written = write_text(endpoints_path, json.dumps(doc, indent=1))
     if ready is not None:
         ready.set()
     try:

@@ -517,7 +517,7 @@ def test_sigint_stops_the_study_and_its_cluster(tmp_path: Path) -> None:
             proc.kill()
             proc.wait()
     assert proc.returncode == 130
-    assert err == "daq: error: interrupted\n"
+    assert err == "daq: error: interrupted\n", err
     assert not out.exists()
     psutil.wait_procs(workers, timeout=10)
     assert not [w.pid for w in workers if w.is_running() and w.status() != psutil.STATUS_ZOMBIE]

@@ -30,9 +30,10 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     s.add_argument("--seed", type=types.seed, default=1, metavar="S")
     s.add_argument(
         "--errors",
-        choices=("table1", "none"),
+        choices=("table1", "none", "paper"),
         default="table1",
-        help="true-rig errors: Table-I-like (default) or none",
+        help="true-rig errors: Table-I-like (default), none, or paper (Table-I-like errors and "
+        "every device-side effect of the simulator)",
     )
     s.add_argument("--force", action="store_true", help="replace OUT if it exists")
     s.set_defaults(func=run)

@@ -54,6 +54,9 @@ def client_for(scheduler: str | None, n_workers: int, *, verbose: int = 0) -> It
         try:
             with Client(cluster) as client:
                 yield client
+        except BaseException:
+            _quiet_distributed()
+            raise
         finally:
             cluster.close()
         return
@@ -63,6 +66,14 @@ def client_for(scheduler: str | None, n_workers: int, *, verbose: int = 0) -> It
         raise InputError("--scheduler", scheduler, f"cannot connect: {exc}") from None
     with client:
         yield client
+
+
+def _quiet_distributed() -> None:
+    """Dask's loggers at ERROR: after an interruption, the workers (in this process group, they
+    got the signal too) exit, and the nannies' warnings about how they did are not news."""
+    for name in ["distributed", *logging.root.manager.loggerDict]:
+        if name.startswith("distributed"):
+            logging.getLogger(name).setLevel(logging.ERROR)
 
 
 def _local_cluster(n_workers: int) -> Any:
@@ -89,6 +100,7 @@ def _local_cluster(n_workers: int) -> Any:
         # the startup's own tasks, cut short, would each log "Task exception was never
         # retrieved" on the way out: the interruption is the one line the user sees
         logging.getLogger("asyncio").setLevel(logging.CRITICAL)
+        _quiet_distributed()
         for started in set(SpecCluster._instances) - before:
             with contextlib.suppress(Exception):
                 started.close(timeout=10)
