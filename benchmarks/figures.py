@@ -132,7 +132,7 @@ def fmt(x: float | None, digits: int = 3) -> str:
     sizes these figures have."""
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
         return "n/a"
-    if x == 0:
+    if abs(x) < 1e-9:  # zero within floating-point rounding (a slope of equal samples)
         return "0"
     a = abs(x)
     if a < 1e-4:

@@ -75,7 +75,7 @@ def main() -> None:
             [sys.executable, "-m", "daq.cli", "run", str(ROOT / "examples" / "campaign.toml")]
             + ["--set", "rig=rig.toml", "--set", f"postures.count={args.postures}"]
             + ["--set", "postures.strategy=random", "--set", "identify.enabled=false"]
-            + ["--no-identify", "--out", str(orig)],
+            + ["--no-identify", "--out", orig.name],
             cwd=work,
             capture_output=True,
             text=True,
@@ -91,8 +91,8 @@ def main() -> None:
         for i in range(args.repeat):
             t0 = time.perf_counter()
             p = subprocess.run(
-                [sys.executable, "-m", "daq.cli", "replay", str(orig), "--out"]
-                + [str(work / f"replay-{i}.h5"), "--speed", "max", "--no-identify"],
+                [sys.executable, "-m", "daq.cli", "replay", orig.name, "--out"]
+                + [f"replay-{i}.h5", "--speed", "max", "--no-identify"],
                 cwd=work,
                 capture_output=True,
                 text=True,
@@ -115,7 +115,10 @@ def main() -> None:
         )
         if rc:
             print(err)
-            figs.missing(NAME, f"daq replay exited {rc}", "x", goal=goal, how=how, load=load)
+            last = err.strip().splitlines()[-1] if err.strip() else ""
+            figs.missing(
+                NAME, f"daq replay exited {rc}", "x", goal=goal, how=how, load=load, note=last
+            )
         else:
             best = min(walls)
             if own:
