@@ -142,8 +142,12 @@ def replay_clock(recording: Recording, speed: float | str) -> Clock:
     `speed`; either stamps frames as the original run's clock did."""
     wall = (recording.wall_offset, recording.wall_speed)
     if speed == "max":
-        return SteppedClock(wall=wall)
+        # setting up takes no clock time here: the clock reads, from the start, the time the
+        # original's runtime started (0 for an original on the stepped clock, which set up in
+        # no time either), so that the drivers do not wait through the original's set-up
+        return SteppedClock(wall=wall, start=recording.start_clock)
     clock = ReplayClock(float(speed))
+    clock.restart_at(recording.start_clock)
     clock.wall_map = FixedWallMap(clock, *wall)
     return clock
 
@@ -207,6 +211,7 @@ async def replay(
     def make_transport(name: str, spec: Any, clk: Clock) -> ReplayCan | ReplaySerial:
         cls = ReplayCan if spec.kind == "can" else ReplaySerial
         players[name] = cls(name, recording.received[name], clk)
+        players[name].heard_gaps = recording.stepped
         made.set()
         if isinstance(clock, ReplayClock):
             players[name].begin = asyncio.Event()
@@ -328,6 +333,8 @@ def _same_rows(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Row by row, whether two arrays hold the same bits (NaN payloads aside: NaN == NaN)."""
     if x.shape != y.shape or x.dtype != y.dtype:
         return np.zeros(len(x), dtype=bool)
+    if not len(x):
+        return np.zeros(0, dtype=bool)
     if x.dtype.kind == "f":
         eq = (x == y) | (np.isnan(x) & np.isnan(y))
         eq &= np.signbit(x) == np.signbit(y)

@@ -14,6 +14,12 @@ seconds), from when `begin` is set (the replay sets it, and the clock, when its 
 so that setting up does not make the first records late). The drivers get the recorded clock
 and wall times either way.
 
+Silence: a gap between the records of a run on the stepped clock is a silence its transports
+heard (they were polled at every instant), and the replay hears it too; in a run recorded in
+real time a gap may be that host's own stall, which its drivers did not count against a device,
+so it is not heard as silence (`heard_gaps` False): only the frames' source times then show a
+silent channel.
+
 Not modelled: the devices' answers to what is sent (a recorded stream cannot react), a bus error
 or a lost connection during the original run beyond what its frames show, and the original's
 batching of frames into reader calls (every record of one clock time is one batch).
@@ -76,6 +82,10 @@ class _Player:
         self.done = asyncio.Event()  # every record delivered
         # on a loop that is not stepped: delivery begins once this is set (None: at open)
         self.begin: asyncio.Event | None = None
+        # whether a gap between records is a silence the original heard (a run on the stepped
+        # clock: its transports were polled at every instant); in real time a gap may be the
+        # original host's own stall, which its drivers did not count against a device
+        self.heard_gaps = True
         self._loop: asyncio.AbstractEventLoop | None = None
         self._stepped: SteppedLoop | None = None
         self._timer: asyncio.TimerHandle | None = None
@@ -150,7 +160,7 @@ class _Player:
                 loop.call_soon(self._deliver, self.delivered, stop)
                 self.delivered = stop  # handed over: the next poll does not take them again
                 return stop
-        if self.delivered < len(self.recorded):  # past the recording's end nothing is heard
+        if self.heard_gaps and self.delivered < len(self.recorded):  # (past its end: nothing)
             now = self.clock.now()
             self.heard = now if self.heard is None else max(self.heard, now)
         return 0
@@ -184,8 +194,8 @@ class _Player:
             wait = float(self.recorded.t_clock[start]) - self.clock.now()
             if wait > 0:
                 await self.clock.sleep(wait)
-            # nothing was due before this record: the stream was quiet until it
-            self.heard = float(self.recorded.t_clock[start])
+            if self.heard_gaps:  # nothing was due before this record: quiet until it
+                self.heard = float(self.recorded.t_clock[start])
             stop = self._batch_end(start)
             self.delivered = stop
             self._deliver(start, stop)

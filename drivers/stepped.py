@@ -180,14 +180,18 @@ class SteppedClock:
     stepped = True
 
     def __init__(
-        self, loop: SteppedLoop | None = None, wall: tuple[float, float] | None = None
+        self,
+        loop: SteppedLoop | None = None,
+        wall: tuple[float, float] | None = None,
+        start: float = 0.0,
     ) -> None:
-        """wall: (offset, speed) of another run's wall map (a replay's), else from now."""
+        """wall: (offset, speed) of another run's wall map (a replay's), else from now; start:
+        the clock's reading now (a replay's: when the original's runtime started)."""
         loop = loop or asyncio.get_running_loop()
         if not isinstance(loop, SteppedLoop):
             raise TypeError("a stepped clock needs a SteppedLoop")
         self.loop = loop
-        self._t0 = loop.time()
+        self._t0 = loop.time() - start
         self.wall_map = FixedWallMap(self, *wall) if wall else FixedWallMap(self)
 
     def loop_time(self, t_clock: float) -> float:

@@ -184,3 +184,29 @@ def test_what_cannot_be_replayed_is_refused(original: Path, tmp_path: Path) -> N
         assert not (tmp_path / "a.h5").exists()
     assert taken.read_bytes() == b"x"
     assert np.isfinite(json.loads(h5py.File(original, "r").attrs["wall_map"])["offset"])
+
+
+def test_a_run_recorded_in_real_time_replays_at_max_speed(tmp_path: Path) -> None:
+    """An original in real time (the campaign's 125 Hz rig at speed 1; its set-up took real time
+    before its first frame): replayed on the stepped clock from the time its runtime started,
+    every posture, the same commands in the same order (their times differ by the original's
+    scheduling)."""
+    r = daq(
+        "run", str(CAMPAIGN), "--out", "run.h5", "-q", "--set", "rig.sim.speed=1.0",
+        "--set", "identify.enabled=false", "--set", "postures.count=2",
+        "--set", "postures.strategy=random",
+        cwd=tmp_path,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    with reading(tmp_path / "run.h5") as f:
+        assert json.loads(f.attrs["wall_map"])["stepped"] is False
+        assert float(f["raw/can/can/t_clock"][0]) > 0.0  # the first frame after the set-up
+    r = daq("replay", "run.h5", "--out", "replay.h5", "-q", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    s = summary(tmp_path / "replay.h5")
+    assert not s["cut_short"] and s["postures"]["replayed"] == 2
+    can = s["commands"]["can"]
+    assert can["first_difference"] is None and can["replayed"] == can["logged"] > 0
+    with reading(tmp_path / "replay.h5") as f:
+        kinds = set(f["events/kind"][()].tolist())
+    assert b"Stale" not in kinds  # the original's set-up is not taken for silence
