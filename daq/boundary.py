@@ -71,8 +71,35 @@ def _on_sigterm(signum: int, frame: FrameType | None) -> None:
 
 
 def install_sigterm() -> None:
-    """SIGTERM interrupts the command the way SIGINT does (exit status 130, data kept)."""
+    """SIGTERM interrupts the command the way SIGINT does (exit status 130, data kept); and an
+    interruption that lands where Python cannot raise it is kept (`raise_if_interrupted`)."""
     signal.signal(signal.SIGTERM, _on_sigterm)
+    sys.unraisablehook = _keep_interruptions
+
+
+# Interruptions (SIGINT's KeyboardInterrupt, SIGTERM's Terminated) raised where Python can only
+# ignore them - in a weak reference's callback or a destructor (h5py's objects have both) - would
+# otherwise be lost, the command going on as if no signal had come. They are kept here, and
+# raised again at the next point that asks (`raise_if_interrupted`: before a file is renamed into
+# place, and when the command returns).
+_kept: list[BaseException] = []
+_default_unraisablehook = sys.unraisablehook
+
+
+def _keep_interruptions(unraisable: sys.UnraisableHookArgs) -> None:
+    exc_type = unraisable.exc_type
+    if exc_type is not None and issubclass(exc_type, KeyboardInterrupt):
+        _kept.append(unraisable.exc_value or exc_type())
+        return
+    _default_unraisablehook(unraisable)
+
+
+def raise_if_interrupted() -> None:
+    """Raise the interruption that was kept (see `_keep_interruptions`), if any."""
+    if _kept:
+        exc = _kept.pop(0)
+        _kept.clear()
+        raise exc
 
 
 def run_command(call: Callable[[], int], *, verbose: int = 0) -> int:
@@ -80,6 +107,7 @@ def run_command(call: Callable[[], int], *, verbose: int = 0) -> int:
     try:
         try:
             status = int(call())
+            raise_if_interrupted()  # a signal that came where it could not be raised
         finally:
             sys.stdout.flush()
         return status

@@ -34,6 +34,7 @@ from pathlib import Path
 
 from calib.errors import InputError
 from calib.files import file_kind
+from daq.boundary import raise_if_interrupted
 
 TEMP_PREFIX = ".hexdaq-"
 
@@ -183,6 +184,7 @@ def atomic_output(path: str | Path, *, copy_from: Path | None = None) -> Iterato
         with contextlib.suppress(FileNotFoundError):
             os.chmod(tmp, stat.S_IMODE(target.stat().st_mode))
         _fsync_path(tmp)
+        raise_if_interrupted()  # a signal that came during the write: the old file stays
         os.replace(tmp, target)
         _fsync_path(target.parent, directory=True)
     except OSError as exc:
