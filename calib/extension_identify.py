@@ -378,46 +378,9 @@ def _weak(
 
 
 def _solve(opt: ident_mod.IdentifyOptions, make, fallback: bool = True):
-    """Gauss-Newton first (solver auto, linear loss), else least_squares from a fresh problem;
-    None when Gauss-Newton gives way and `fallback` is False."""
-    from scipy.optimize import least_squares
-
-    problem, x0, lo, hi = make()
-    if opt.solver == "auto" and opt.loss == "linear":
-        fast = ident_mod.gauss_newton(
-            problem.fun,
-            problem.gauss_newton_step,
-            np.clip(x0, lo, hi),
-            lo,
-            hi,
-            ftol=opt.ftol,
-            xtol=opt.xtol,
-            gtol=opt.gtol,
-            max_nfev=opt.max_nfev,
-        )
-        if fast.fallback is None:
-            return problem, fast
-        if not fallback:
-            log.info("Gauss-Newton gave way (%s): this layout is not kept", fast.fallback)
-            return None
-        log.info("Gauss-Newton gives way to least_squares: %s", fast.fallback)
-        problem, x0, lo, hi = make()
-    sol = least_squares(
-        problem.fun,
-        np.clip(x0, lo, hi),
-        jac=problem.jac,
-        bounds=(lo, hi),
-        method="dogbox" if opt.solver == "auto" else opt.solver,
-        x_scale="jac",
-        loss=opt.loss,
-        f_scale=opt.f_scale,
-        max_nfev=opt.max_nfev,
-        ftol=opt.ftol,
-        xtol=opt.xtol,
-        gtol=opt.gtol,
-        tr_solver="exact",
-    )
-    return problem, sol
+    """Gauss-Newton first (solver auto, linear loss), else least_squares from a fresh problem
+    (`calib.identification.solve`); None when Gauss-Newton gives way and `fallback` is False."""
+    return ident_mod.solve(opt, lambda: (*make(), "exact"), fallback=fallback)
 
 
 def extended_pose_errors(

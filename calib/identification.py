@@ -27,7 +27,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -522,11 +522,17 @@ def _solve(
     lower: np.ndarray,
     upper: np.ndarray,
 ):
-    """One weighted solve from the nominal; returns the problem (with its cost history) and the
-    solver's result. With solver `auto` and the linear loss, Gauss-Newton first; should it give
-    way (see `calib.gauss_newton`), a fresh problem is solved by least_squares from the start."""
-    args = (opt, space, m, p0, free, poses0, noise, lower, upper)
-    problem, x0, lo, hi, tr_solver = _problem(*args)
+    """One weighted solve from the nominal (see `solve`)."""
+    return solve(opt, lambda: _problem(opt, space, m, p0, free, poses0, noise, lower, upper))
+
+
+def solve(opt: IdentifyOptions, make: Any, *, fallback: bool = True) -> Any:
+    """Solve the problem `make()` builds - (problem, start, lower, upper, least_squares'
+    tr_solver) - and return the problem (with its cost history) and the solver's result. With
+    solver `auto` and the linear loss, Gauss-Newton first; should it give way (see
+    `calib.gauss_newton`), a fresh problem is solved by least_squares from the start, or, with
+    `fallback` False, None is returned."""
+    problem, x0, lo, hi, tr_solver = make()
     if opt.solver == "auto" and opt.loss == "linear":
         fast = gauss_newton(
             problem.fun,
@@ -541,8 +547,11 @@ def _solve(
         )
         if fast.fallback is None:
             return problem, fast
+        if not fallback:
+            log.info("Gauss-Newton gave way (%s): this layout is not kept", fast.fallback)
+            return None
         log.info("Gauss-Newton gives way to least_squares: %s", fast.fallback)
-        problem, x0, lo, hi, tr_solver = _problem(*args)
+        problem, x0, lo, hi, tr_solver = make()
     sol = least_squares(
         problem.fun,
         np.clip(x0, lo, hi),
