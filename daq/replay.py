@@ -198,12 +198,12 @@ async def replay(
     original: Path,
     out: Path,
     speed: float | str,
+    recording: Recording,
     on_progress: Callable[[Any], None] | None = None,
 ) -> ReplayOutcome:
-    """Replay `original` (whose campaign is `recorded`) into `out` (see the module's docstring)."""
+    """Replay `original` (whose campaign is `recorded`, whose raw streams are `recording`:
+    `read_recording`) into `out` (see the module's docstring)."""
     campaign = recorded.campaign
-    kinds = {n: t.kind for n, t in campaign.rig.spec.transports.items()}
-    recording = read_recording(original, kinds)
     clock = replay_clock(recording, speed)
     players: dict[str, ReplayCan | ReplaySerial] = {}
     made = asyncio.Event()  # a transport was made (execute makes them when it connects)
@@ -242,7 +242,7 @@ async def replay(
     )
     cut_short = False
     try:
-        ended = asyncio.ensure_future(_all_done(players, len(kinds), made))
+        ended = asyncio.ensure_future(_all_done(players, len(recording.received), made))
         await asyncio.wait({task, ended}, return_when=asyncio.FIRST_COMPLETED)
         if not task.done():
             grace = STOP_FRACTION * _shortest_stale_limit(players, default=0.02) / clock.speed

@@ -145,20 +145,20 @@ def test_a_replay_at_a_finite_speed_keeps_the_logged_timing(tmp_path: Path) -> N
     wall = time.monotonic() - t0
     assert r.returncode == 0, r.stderr
     s = summary(tmp_path / "replay.h5")
-    assert s["speed"] == 1.0
+    assert s["speed"] == 1.0, s
     # the recording's clock time, replayed in real time, takes as long (and setting up more)
-    assert wall >= s["original_clock_s"]
+    assert wall >= s["original_clock_s"], (wall, s)
     # in real time the replay's runtime has its own scheduling: one that falls behind its
     # records (a host busy elsewhere) sees the recording end first, and says it was cut short
     replayed = s["postures"]["replayed"]
-    assert 1 <= replayed <= 3 and (replayed == 3 or s["cut_short"])
+    assert 1 <= replayed <= 3 and (replayed == 3 or s["cut_short"]), s
     print(f"\nspeed 1: {replayed} of 3 postures replayed, cut short: {s['cut_short']}")
     late = s["lateness_s"]
     print(
         f"\nspeed 1: records late by p50 {late['p50'] * 1e3:.2f} ms, max {late['max'] * 1e3:.2f} ms"
     )
-    assert 0.0 <= late["p50"] <= late["p99"] <= late["max"]
-    assert s["postures"]["compared"] == 3
+    assert 0.0 <= late["p50"] <= late["p99"] <= late["max"], s
+    assert s["postures"]["compared"] == replayed, s
 
 
 def test_what_cannot_be_replayed_is_refused(original: Path, tmp_path: Path) -> None:

@@ -80,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
     recorded = recorded_campaign(original, "replay", overrides)
     campaign = recorded.campaign
     kinds = {n: t.kind for n, t in campaign.rig.spec.transports.items()}
-    read_recording(original, kinds)  # refused here (exit 2) before anything is written
+    recording = read_recording(original, kinds)  # refused here (exit 2) before any write
     stop: list[int] = []
 
     async def main() -> Any:
@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
         assert task is not None
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, lambda s=sig: (stop.append(s), task.cancel()))
-        return await replay(recorded, original, out, args.speed)
+        return await replay(recorded, original, out, args.speed, recording)
 
     factory = SteppedLoop if args.speed == "max" else None
     try:
@@ -108,7 +108,6 @@ def run(args: argparse.Namespace) -> int:
         except InputError as exc:  # too few valid postures replayed: said, not fatal
             log.warning("no identification of the replay: %s", exc.message)
         identified = compare_calibrations(original, out)
-    recording = read_recording(original, kinds)
     summary = {
         "original": str(original),
         "speed": args.speed,
