@@ -40,7 +40,7 @@ from calib.extension import (
     extension_names,
     units_of,
 )
-from calib.fk_jacobian import computed_pose_derivatives
+from calib.fk_jacobian import chain_derivatives, pose_derivatives
 from calib.geometry import Geometry
 from calib.kinematics import forward_kinematics, pose_jacobian
 from calib.measurements import Measurements, SensorNoise
@@ -164,15 +164,16 @@ class ExtendedFkProblem(ident_mod._FkProblem):
         if self.last_jacobian is not None and self.last_jacobian[0] == key:
             return self.last_jacobian[1], r
         p, q = self.split(x)
-        dxc, jinv = computed_pose_derivatives(self.space, p, g, poses, self.free)
+        jinv, dlam = chain_derivatives(self.space, p, g, poses)
+        dxc = pose_derivatives(jinv, dlam, self.free)
         de = self._errors(g, q, poses, True)
-        n, nq = len(poses), int(self.qfree.sum())
+        n = len(poses)
         direct = np.zeros((n, 4, N_PARAMS))
         direct[:, :, L0_INDEX : L0_INDEX + 2] = de.d_device
         dp = direct[:, :, self.free] + de.d_pose @ dxc
         J = np.concatenate([dp, de.d_extension[:, :, self.qfree]], axis=2)
         J = np.matmul(self.W, J).reshape(-1, J.shape[2])
-        self.linear = (x.copy(), poses, np.concatenate([dxc, np.zeros((n, 6, nq))], axis=2))
+        self.linear = (x.copy(), poses, jinv, dlam)
         self.last_jacobian = (key, J, jinv)
         return J, r
 

@@ -67,12 +67,17 @@ def normal_equation_step(J: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.n
     """The least-squares step dx minimising |J dx + r| for a full-rank J (m, n), with the scaled
     gradient (J^T r / column norms) and the predicted reduction; raises RankDeficientError past
     MAX_SCALED_CONDITION."""
-    JtJ = J.T @ J
-    scale = np.sqrt(np.diagonal(JtJ))  # the column norms
+    return normal_matrix_step(J.T @ J, J.T @ r)
+
+
+def normal_matrix_step(JtJ: np.ndarray, Jtr: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """`normal_equation_step` from the normal matrix J^T J (n, n) and J^T r (n,) of a Jacobian
+    that need not be formed."""
+    scale = np.sqrt(np.clip(np.diagonal(JtJ), 0.0, None))  # the column norms
     if not np.all(scale > 0):
         raise RankDeficientError("a parameter moves no residual")
     A = JtJ / scale[:, None] / scale[None, :]
-    g = (J.T @ r) / scale
+    g = Jtr / scale
     dx = scaled_normal_step(A, g, scale)
     return dx, g, -0.5 * float(g @ (dx * scale))
 
@@ -83,15 +88,19 @@ def scaled_normal_step(A: np.ndarray, g: np.ndarray, scale: np.ndarray) -> np.nd
     number (1-norm) exceeds MAX_SCALED_CONDITION squared."""
     if not np.all(np.isfinite(A)):
         raise RankDeficientError("the Jacobian is not finite")
-    try:
-        c = scipy.linalg.cho_factor(A, lower=False, check_finite=False)
-    except np.linalg.LinAlgError as exc:
-        raise RankDeficientError(str(exc)) from None
+    # LAPACK directly (scipy.linalg.cho_factor and cho_solve check and convert their arguments
+    # at a cost comparable to the factorisation of a 56 x 56 matrix)
+    c, info = scipy.linalg.lapack.dpotrf(A, lower=False, clean=True)
+    if info != 0:
+        raise RankDeficientError(f"the normal matrix is not positive definite (dpotrf {info})")
     # LAPACK's estimate of the reciprocal 1-norm condition number from the Cholesky factor
-    rcond, info = scipy.linalg.lapack.dpocon(c[0], np.linalg.norm(A, 1), uplo="U")
+    rcond, info = scipy.linalg.lapack.dpocon(c, np.linalg.norm(A, 1), uplo="U")
     if info != 0 or not rcond * MAX_SCALED_CONDITION**2 > 1.0:
         raise RankDeficientError("the scaled Jacobian is too ill-conditioned for a step")
-    return -scipy.linalg.cho_solve(c, g, check_finite=False) / scale
+    x, info = scipy.linalg.lapack.dpotrs(c, g, lower=False)
+    if info != 0:
+        raise RankDeficientError(f"the Cholesky solve failed (dpotrs {info})")
+    return -x / scale
 
 
 def gauss_newton(

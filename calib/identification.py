@@ -35,20 +35,20 @@ from scipy.optimize import least_squares
 
 from calib.errors import GeometryError, IdentificationError
 from calib.extension import GROUPS
-from calib.fk_jacobian import computed_pose_derivatives, weighted_pose_error_jacobian
+from calib.fk_jacobian import chain_derivatives, linear_pose_change, weighted_fk_jacobian
 from calib.gauss_newton import gauss_newton, normal_equation_step
 from calib.geometry import Geometry
 from calib.kinematics import chain_terms, forward_kinematics, inverse_kinematics, pose_jacobian
 from calib.measurements import Measurements, SensorNoise
 from calib.model import (
     POSE4,
-    chain_diagonal,
     ik_parameter_jacobian,
     ik_residual_components,
+    measured_device_jacobian,
     measured_pose4,
-    measured_pose_jacobian,
     pose_error_components,
     pose_error_whitening,
+    weighted_ik_jacobian,
     whitening,
 )
 from calib.parameters import PARAMETER_NAMES, ParameterSpace, match_names
@@ -196,15 +196,19 @@ class _FkProblem:
         self.poses = poses0
         self.cache = _Evaluations()
         self.history: list[float] = []
-        self.linear: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.linear: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self.last_jacobian: tuple[bytes, np.ndarray, np.ndarray] | None = None
 
     def _guess(self, x: np.ndarray) -> np.ndarray:
-        """FK starting poses for x: the last Jacobian point's solution moved along dX/dp."""
+        """FK starting poses for x: the last Jacobian point's solution moved along dX/dp (x's
+        leading entries are the free geometric parameters; any after them, as the extended
+        model's, do not move the computed pose)."""
         if self.linear is None:
             return self.poses
-        x_j, poses_j, dx_j = self.linear
-        delta = dx_j @ (x - x_j)
+        x_j, poses_j, jinv, dlam = self.linear
+        dp = np.zeros(self.p0.size)
+        dp[self.free] = (x - x_j)[: int(self.free.sum())]
+        delta = linear_pose_change(jinv, dlam, dp)
         limit = np.array([0.01, 0.01, 0.01, 0.02, 0.02, 0.02])
         scale = np.maximum(np.max(np.abs(delta) / limit, axis=1), 1.0)
         return poses_j + delta / scale[:, None]
@@ -251,10 +255,9 @@ class _FkProblem:
         key = x.tobytes()
         if self.last_jacobian is not None and self.last_jacobian[0] == key:
             return self.last_jacobian[1], r
-        dxc, jinv = computed_pose_derivatives(self.space, self.full(x), g, poses, self.free)
-        self.linear = (x.copy(), poses, dxc)
-        dxm = measured_pose_jacobian(g, self.m)[:, :, self.free]
-        J = weighted_pose_error_jacobian(self.W, dxm, dxc)
+        jinv, dlam = chain_derivatives(self.space, self.full(x), g, poses)
+        self.linear = (x.copy(), poses, jinv, dlam)
+        J = weighted_fk_jacobian(self.W, jinv, dlam, measured_device_jacobian(g, self.m), self.free)
         self.last_jacobian = (key, J, jinv)  # for the statistics at the solution
         return J, r
 
@@ -337,10 +340,11 @@ class _IkProblem:
         poses = self.poses(g, tilt)
         t = chain_terms(g, poses)
         jx = pose_jacobian(g, poses, t)
-        dlam = chain_diagonal(ik_parameter_jacobian(self.space, p, g, poses, t))
-        dlam += np.einsum("nij,njk->nik", jx[:, :, :3], measured_pose_jacobian(g, self.m)[:, :3, :])
-        jp = np.einsum("nij,njk->nik", self.W, dlam[:, :, self.free])
-        jq = np.einsum("nij,njk->nik", self.W, jx[:, :, 3:5])
+        block = ik_parameter_jacobian(self.space, p, g, poses, t)
+        jp = weighted_ik_jacobian(self.W, block, jx[:, :, :3], measured_device_jacobian(g, self.m))
+        if not self.free.all():
+            jp = jp[:, :, self.free]
+        jq = self.W @ jx[:, :, 3:5]
         r = np.einsum("nij,nj->ni", self.W, t.lam - self.m.joints)
         return r, jp, jq
 

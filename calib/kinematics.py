@@ -19,7 +19,7 @@ import enum
 import numpy as np
 
 from calib.geometry import Geometry
-from calib.rotation import euler_matrix
+from calib.rotation import cross3, euler_matrix
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,7 +72,7 @@ def pose_jacobian(g: Geometry, poses: np.ndarray, terms: ChainTerms | None = Non
     poses = np.atleast_2d(np.asarray(poses, dtype=float))
     t = terms if terms is not None else chain_terms(g, poses)
     rb = t.rot @ g.B.T  # (N, 3, 6): the S joints relative to P, in O
-    rn = np.cross(rb.transpose(0, 2, 1), t.n)  # (N, 6, 3)
+    rn = cross3(rb.transpose(0, 2, 1), t.n)  # (N, 6, 3)
     axes = np.empty((poses.shape[0], 3, 3))  # columns w_psi, w_theta, w_phi
     theta = poses[:, 4]
     axes[:, 0, 0], axes[:, 1, 0], axes[:, 2, 0] = np.cos(theta), 0.0, -np.sin(theta)

@@ -74,6 +74,27 @@ def chain_diagonal(block: np.ndarray) -> np.ndarray:
     return full
 
 
+def weighted_ik_jacobian(
+    W: np.ndarray, block: np.ndarray, jx_position: np.ndarray, d_device: np.ndarray
+) -> np.ndarray:
+    """W d(lambda(X_m) - lambda_measured)/dp (N, 6, 56): the whitened IK-residual Jacobian from
+    the whitening W (N, 6, 6), the per-chain derivatives `block` (N, 6, 9) of
+    `ik_parameter_jacobian`, dIK/d(x, y, z) (N, 6, 3) and the measured position's derivatives
+    by L0 and gamma (N, 3, 2), the only parameters that move it (`measured_device_jacobian`).
+
+    The same matrix as W @ (chain_diagonal(block) + jx_position @ dX_m/dp), formed from its
+    structure: chain c's nine columns of W @ chain_diagonal(block) are W[:, :, c] times
+    block[:, c, :] (one broadcast product), and the measured position's two columns are a
+    (6, 3) by (3, 2) product per posture, so no (N, 6, 6) by (N, 6, 56) product is formed."""
+    n = block.shape[0]
+    out = np.empty((n, N_CHAINS, N_PARAMS))
+    chains = out[:, :, :L0_INDEX]
+    chains.shape = (n, N_CHAINS, N_CHAINS, N_PER_CHAIN)  # a view: raises rather than copy
+    np.multiply(W[:, :, :, None], block[:, None, :, :], out=chains)
+    out[:, :, L0_INDEX:] = W @ (jx_position @ d_device)
+    return out
+
+
 def computed_pose_jacobian(
     space: ParameterSpace, p: np.ndarray, g: Geometry, poses: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -87,11 +108,15 @@ def computed_pose_jacobian(
 
 def measured_pose_jacobian(g: Geometry, m: Measurements) -> np.ndarray:
     """dX_m/dp (N, 4, 56): only L0 and gamma move the measured position."""
-    dj = device_position_jacobian(g, m.lvdt, m.alpha, m.beta)
     out = np.zeros((len(m), 4, N_PARAMS))
-    out[:, :3, L0_INDEX] = dj.d_L0
-    out[:, :3, GAMMA_INDEX] = dj.d_gamma
+    out[:, :3, L0_INDEX : GAMMA_INDEX + 1] = measured_device_jacobian(g, m)
     return out
+
+
+def measured_device_jacobian(g: Geometry, m: Measurements) -> np.ndarray:
+    """d(x, y, z)_m / d(L0, gamma) (N, 3, 2): the columns of dX_m/dp that are not zero."""
+    dj = device_position_jacobian(g, m.lvdt, m.alpha, m.beta)
+    return np.stack([dj.d_L0, dj.d_gamma], axis=2)
 
 
 def device_covariance_components(g: Geometry, m: Measurements, noise: SensorNoise) -> np.ndarray:

@@ -18,6 +18,7 @@ import numpy as np
 
 from calib.errors import InputError
 from calib.geometry import N_CHAINS, Geometry
+from calib.rotation import cross3
 
 CHAIN_FIELDS = ("B.x", "B.y", "B.z", "A0.x", "A0.y", "A0.z", "a.u", "a.v", "l")
 N_PER_CHAIN = len(CHAIN_FIELDS)
@@ -48,12 +49,10 @@ def _kind(name: str) -> str:
 def tangent_basis(a: np.ndarray) -> np.ndarray:
     """Orthonormal tangent vectors (6, 2, 3) of unit directions a (6, 3), deterministic."""
     t = np.empty((a.shape[0], 2, 3))
-    for i, ai in enumerate(a):
-        helper = np.eye(3)[int(np.argmin(np.abs(ai)))]
-        t1 = np.cross(ai, helper)
-        t1 /= np.linalg.norm(t1)
-        t[i, 0] = t1
-        t[i, 1] = np.cross(ai, t1)
+    helper = np.eye(3)[np.argmin(np.abs(a), axis=1)]
+    t1 = cross3(a, helper)
+    t[:, 0] = t1 / np.linalg.norm(t1, axis=1)[:, None]
+    t[:, 1] = cross3(a, t[:, 0])
     return t
 
 

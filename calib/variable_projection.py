@@ -10,16 +10,23 @@ with Jq_n = Q_n R_n (a 6x2 QR per posture) and P_n = I - Q_n Q_n^T,
 - dq_n = -R_n^-1 Q_n^T (r_n + Jp_n dp), a 2x2 triangular solve per posture.
 
 This is the same step as a dense or sparse solve of the whole (6N, nf + 2N) system, formed in
-O(N nf^2) time and O(N nf) memory instead. What it does not do: it needs every R_n regular (the
-tilt columns of a posture independent; a posture where they are not raises RankDeficientError,
-as a rank-deficient reduced Jacobian does) and handles no bounds (those are the driver's).
+O(N nf^2) time and O(N nf) memory instead. The reduced problem's normal matrix is formed without
+P Jp: (P Jp)^T (P Jp) = Jp^T Jp - B^T B with B_n = Q_n^T Jp_n (2, nf), and its right-hand side
+(P Jp)^T (P r) = Jp^T (P r), so the (6N, nf) Jacobian is read three times and never copied (at
+10,000 postures it is 27 MB, beyond the caches). The subtraction loses relative accuracy in a
+column that the tilts nearly explain by the ratio of its norm to its projected norm; the
+gradient Jp^T (P r), which fixes the optimum, is formed without it.
+
+What it does not do: it needs every R_n regular (the tilt columns of a posture independent; a
+posture where they are not raises RankDeficientError, as a rank-deficient reduced Jacobian does)
+and handles no bounds (those are the driver's).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from calib.gauss_newton import RankDeficientError, normal_equation_step
+from calib.gauss_newton import RankDeficientError, normal_matrix_step
 
 
 def eliminated_step(
@@ -34,11 +41,12 @@ def eliminated_step(
         raise RankDeficientError("a posture's nuisance columns are dependent")
     qt = q.transpose(0, 2, 1)
     qr_ = qt @ r[:, :, None]  # (N, 2, 1)
-    jp_red = jp - q @ (qt @ jp)
     r_red = r - (q @ qr_)[:, :, 0]
     nf = jp.shape[2]
-    dp, g, predicted_p = normal_equation_step(jp_red.reshape(-1, nf), r_red.ravel())
-    rhs = qr_[:, :, 0] + (qt @ (jp @ dp)[:, :, None])[:, :, 0]
+    flat = jp.reshape(-1, nf)
+    b = (qt @ jp).reshape(-1, nf)  # (2N, nf)
+    dp, g, predicted_p = normal_matrix_step(flat.T @ flat - b.T @ b, flat.T @ r_red.ravel())
+    rhs = qr_[:, :, 0] + (b @ dp).reshape(-1, 2)
     dq = -np.linalg.solve(rq, rhs[:, :, None])[:, :, 0]
     predicted = predicted_p + 0.5 * float(np.sum(qr_**2))
     return dp, dq, g, predicted

@@ -18,7 +18,13 @@ from calib import (
     identify,
     inverse_kinematics,
 )
-from calib.statistics import NULL_TOL, analyse_jacobian, correlation, covariance_from_svd
+from calib.statistics import (
+    GRAM_MAX_CONDITION,
+    NULL_TOL,
+    analyse_jacobian,
+    correlation,
+    covariance_from_svd,
+)
 from calib.workspace import sample_postures
 from daq.identification_report import run_identification
 from daq.runfile import RunData
@@ -75,6 +81,43 @@ def test_a_weak_but_seen_direction_stays_finite() -> None:
     sd = np.sqrt(np.diag(cov))
     assert np.all(np.isfinite(sd)) and sd[0] > 1e4 * sd[1]
     assert NULL_TOL < 1e-3
+
+
+def _svd_reference(J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Singular values and right singular vectors of J's column-scaled form by numpy's SVD,
+    each vector's largest loading made positive."""
+    _, s, vt = np.linalg.svd(J / np.linalg.norm(J, axis=0), full_matrices=False)
+    big = np.argmax(np.abs(vt), axis=1)
+    return s, vt * np.sign(vt[np.arange(len(vt)), big])[:, None]
+
+
+def test_the_normal_matrix_route_gives_the_svd_of_a_well_conditioned_jacobian() -> None:
+    rng = np.random.default_rng(7)
+    base = rng.normal(size=(400, 8))
+    base[:, 5] = base[:, 4] + 0.05 * base[:, 5]  # two nearly repeated columns: the weak pair
+    J = base * np.logspace(-4, 2, 8)  # columns of very different scales
+    s_ref, vt_ref = _svd_reference(J)
+    assert s_ref[0] / s_ref[-1] < GRAM_MAX_CONDITION
+    ident, scale, vt = analyse_jacobian(J, tuple(f"p{i}" for i in range(8)))
+    np.testing.assert_allclose(ident.singular_values, s_ref, rtol=1e-12)
+    np.testing.assert_allclose(vt, vt_ref, rtol=0, atol=1e-10)
+    cov = covariance_from_svd(J, scale, vt, ident.singular_values, 1.0, ident.rank)
+    np.testing.assert_allclose(cov, np.linalg.inv(J.T @ J), rtol=1e-9)
+    assert sorted(n for n, _ in ident.weak[0].loadings[:2]) == ["p4", "p5"]
+
+
+def test_an_ill_conditioned_jacobian_is_decomposed_by_the_svd_itself() -> None:
+    # scaled condition number 1e7, beyond what the normal matrix resolves: the smallest singular
+    # value as accurate as the SVD gives it (the normal matrix would carry an error near 1e-2)
+    rng = np.random.default_rng(8)
+    u, _ = np.linalg.qr(rng.normal(size=(300, 6)))
+    w, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    J = (u * np.logspace(0, -7, 6)) @ w.T
+    s_ref, _ = _svd_reference(J)
+    assert s_ref[0] / s_ref[-1] > 10 * GRAM_MAX_CONDITION
+    ident, _, _ = analyse_jacobian(J, tuple(f"p{i}" for i in range(6)))
+    np.testing.assert_allclose(ident.singular_values, s_ref, rtol=1e-8)
+    assert ident.rank == 6
 
 
 def _planar_campaign() -> tuple[Geometry, Measurements, Geometry]:

@@ -9,12 +9,23 @@ import pytest
 
 from calib import IdentifyOptions, ParameterSpace, SensorNoise, forward_kinematics, identify
 from calib.evaluation import compare
-from calib.fk_jacobian import computed_pose_derivatives, weighted_pose_error_jacobian
+from calib.fk_jacobian import (
+    chain_derivatives,
+    computed_pose_derivatives,
+    linear_pose_change,
+    weighted_fk_jacobian,
+    weighted_pose_error_jacobian,
+)
+from calib.kinematics import chain_terms, pose_jacobian
 from calib.model import (
     POSE4,
+    chain_diagonal,
     computed_pose_jacobian,
+    ik_parameter_jacobian,
+    measured_device_jacobian,
     measured_pose_jacobian,
     pose_error_whitening,
+    weighted_ik_jacobian,
 )
 from calib.parameters import match_names
 from calib.variable_projection import eliminated_step
@@ -119,6 +130,29 @@ def test_fast_fk_jacobian_equals_the_dense_assembly() -> None:
         np.testing.assert_array_equal(dxc, dxc_full[:, :, free])
         np.testing.assert_array_equal(jinv, jinv_full)
         np.testing.assert_allclose(J, J_old, rtol=0, atol=1e-13 * np.max(np.abs(J_old)))
+        jinv2, dlam = chain_derivatives(space, p, nominal, poses)
+        J_fused = weighted_fk_jacobian(W, jinv2, dlam, measured_device_jacobian(nominal, m), free)
+        np.testing.assert_allclose(J_fused, J_old, rtol=0, atol=1e-13 * np.max(np.abs(J_old)))
+    # the linear change of the computed poses, without dX_c/dp formed
+    dp = np.random.default_rng(3).normal(size=p.size) * 1e-4
+    np.testing.assert_allclose(
+        linear_pose_change(jinv_full, dlam, dp), dxc_full @ dp, rtol=0, atol=1e-15
+    )
+
+
+def test_structured_ik_jacobian_equals_the_dense_product() -> None:
+    nominal, m = _campaign(50, 72)
+    space = ParameterSpace(nominal)
+    p = space.to_vector(nominal)
+    poses = forward_kinematics(nominal, m.joints, m.pose_cmd).poses
+    t = chain_terms(nominal, poses)
+    jx = pose_jacobian(nominal, poses, t)
+    block = ik_parameter_jacobian(space, p, nominal, poses, t)
+    dxm = measured_pose_jacobian(nominal, m)[:, :3, :]
+    W = np.random.default_rng(4).normal(size=(len(m), 6, 6))
+    dense = W @ (chain_diagonal(block) + jx[:, :, :3] @ dxm)
+    fast = weighted_ik_jacobian(W, block, jx[:, :, :3], measured_device_jacobian(nominal, m))
+    np.testing.assert_allclose(fast, dense, rtol=0, atol=1e-13 * np.max(np.abs(dense)))
 
 
 def test_eliminated_step_equals_the_dense_least_squares_step() -> None:
