@@ -191,6 +191,36 @@ class ThermalDriftSpec(EffectSpec):
     inclinometer_zero_per_k: SmallAngle | None = None  # rad per K
 
 
+Mass = Annotated[float, Field(ge=0.0, le=100.0, allow_inf_nan=False)]  # kg
+Stiffness = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]  # N/m
+Lever = Annotated[float, Field(ge=-0.5, le=0.5, allow_inf_nan=False)]  # m
+
+
+class PlatformLoadSpec(EffectSpec):
+    platform_mass_kg: Mass | None = None
+    device_mass_kg: Mass | None = None  # the device's share on the platform
+    leg_mass_kg: Mass | None = None  # each leg; half on its S joint
+    centre_of_mass: Annotated[list[Lever], Field(min_length=3, max_length=3)] | None = (
+        None  # m from P, platform frame
+    )
+
+
+class JointClearanceSpec(PlatformLoadSpec):
+    play: Annotated[float, Field(ge=0.0, le=1e-3, allow_inf_nan=False)] | None = None  # m a leg
+    friction: Annotated[float, Field(gt=0.0, le=1e3, allow_inf_nan=False)] | None = None  # N
+
+
+class LegComplianceSpec(PlatformLoadSpec):
+    leg_stiffness: Stiffness | None = None
+    axis_stiffness: Stiffness | None = None
+    guide_stiffness: Stiffness | None = None
+
+
+class RailStraightnessSpec(EffectSpec):
+    bow: Annotated[list[Offset], Field(min_length=6, max_length=6)] | None = None  # m, per rail
+    direction: Annotated[list[float], Field(min_length=6, max_length=6)] | None = None  # rad
+
+
 class EffectsSpec(Strict):
     """`[sim.effects]`: per effect of the simulated rig (names: `sim_devices.effects.EFFECTS`),
     whether it acts and its settings, over the `errors` preset's."""
@@ -205,6 +235,9 @@ class EffectsSpec(Strict):
     slider_lead: SliderLeadSpec | None = None
     slider_backlash: SliderBacklashSpec | None = None
     thermal_drift: ThermalDriftSpec | None = None
+    joint_clearance: JointClearanceSpec | None = None
+    leg_compliance: LegComplianceSpec | None = None
+    rail_straightness: RailStraightnessSpec | None = None
 
     def table(self) -> dict[str, dict[str, Any]]:
         """The effects given, each with the keys given (`sim_devices.effects.from_table`)."""

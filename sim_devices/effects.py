@@ -61,12 +61,48 @@ settings class whose defaults are the magnitudes of the "paper" preset, and is o
   (`link_per_k`), and the inclinometer's zero drifts by `inclinometer_zero_per_k` (10 urad/K:
   2 arcsec/K, a comparable servo inclinometer's data-sheet temperature coefficient of zero).
 
+- `joint_clearance` (JointClearance): play in each leg's passive joints (the two R joints at the
+  carriage, the S joint at the platform). The legs hold the platform against its weight and the
+  device's pull (`sim_devices.leg_statics`); each leg's joints sit against the side of their
+  play the leg's force pushes them to, so a leg in tension is longer by half its `play`, one in
+  compression shorter by as much, the change taken up smoothly over `friction` (N) of axial
+  force. Over the paper's workspace the legs' forces range from about -20 to +90 N: some legs
+  change from compression to tension between postures, which no leg length of the paper's model
+  describes. `play` 40 um: the sum along a leg of the radial play of two pins in reamed bores
+  (an H7/g6 fit of a 10 mm pin: 5 to 29 um) and of a ball joint's (a plain spherical bearing of
+  normal clearance, 10 to 35 um), taken at about a third of the three's largest sum
+  (engineering estimate). `friction` 2 N: engineering estimate of the force over which a
+  joint's play is taken up.
+- `leg_compliance` (LegCompliance): the legs, the sliders' screws and carriages give under the
+  same loads: each leg's length from carriage to S joint grows by t (1 / k_leg + (a.u)^2 /
+  k_axis + (1 - (a.u)^2) / k_guide), t its axial force, u its direction and a its rail's (the
+  Jacobian-transpose stiffness model with the compliances in series). Loads (engineering
+  estimates): `platform_mass_kg` 8 kg (an aluminium platform of about 0.4 m across, 15 mm
+  thick, with its six S joints and the encoder's mount), `device_mass_kg` 5.5 kg (half the
+  paper's 11 kg device: its telescopic link carries no axial force, so the platform carries
+  the lower half), `leg_mass_kg` 1 kg a leg (half at the S joint), the centre of mass
+  `centre_of_mass` 20 mm below P. Stiffnesses (engineering estimates): `leg_stiffness` 2.5e7
+  N/m (E A / l of an aluminium tube of 30 mm x 3 mm and 0.69 m), `axis_stiffness` 3e7 N/m (a
+  16 mm ball screw's shaft, an unpreloaded nut and the support bearings in series),
+  `guide_stiffness` 1e8 N/m (a profile rail's carriage on its frame, across the rail). A few
+  micrometres: kept because it is there.
+- `rail_straightness` (RailStraightness): each rail, mounted on its frame, bows off the straight
+  line the model's A0 and a describe: the carriage runs `bow` (m, one per rail) off it at
+  mid-stroke, zero at both ends of the stroke (a parabola), in the direction `direction` (rad,
+  one per rail) of the rail's normal plane (0: horizontal across the rail). Up to 15 um:
+  engineering estimate for a profile rail of normal accuracy class (running parallelism of
+  about 10 um over 300 mm) on a machined mounting face (flatness of the same order).
+
 The functions are pure and vectorised over postures: `robot_joints` (motor positions to the
-joint values of the true robot's forward kinematics), `platform_pose` (the thermal growth of the
-pose) and `device_signals` (what each device sensor measures at a true pose, before its noise
-and converter). `sim_devices.synth` and the real-time rig (`sim_devices.rig`) call the same
-functions. Not modelled: joint clearances, the robot's and device's compliance under the device's
-weight, the servo transient's effect on the backlash (the carriage takes the flank of the
+joint values of the true robot's forward kinematics, with the legs' effects that `leg_offsets`
+evaluates at the true pose), `platform_pose` (the thermal growth of the pose) and
+`device_signals` (what each device sensor measures at a true pose, before its noise and
+converter). `sim_devices.synth` and the real-time rig (`sim_devices.rig`) call the same
+functions. Not modelled: play and compliance of the device link's joints (they carry the lower
+half's weight, vertical in every posture: an offset of P along Z that changes by a few
+micrometres with the pins' tilt, the rest of which the model's base parameters absorb), the LVDT's and the encoder's mounts (the telescopic link carries no axial
+load and the encoder's shaft only its seal's friction torque: below a micrometre and a
+microradian), the servo transient's effect on the backlash (the carriage takes the flank of the
 commanded move), temperature gradients, sensor dynamics.
 """
 
@@ -80,7 +116,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from calib import Geometry, device_readings
-from sim_devices import device_chain
+from sim_devices import device_chain, leg_statics
 from sim_devices.truth import ErrorModel
 
 G = 9.80665  # m/s^2
@@ -142,6 +178,36 @@ class SliderBacklash:
 
 
 @dataclasses.dataclass(frozen=True)
+class PlatformLoad:
+    """What the legs hold: the platform and the device's lower half, their centre of mass at
+    `centre_of_mass` (m from P, platform frame; +z' is down at home), and half of each leg."""
+
+    platform_mass_kg: float = 8.0
+    device_mass_kg: float = 5.5
+    leg_mass_kg: float = 1.0
+    centre_of_mass: tuple[float, float, float] = (0.0, 0.0, 0.02)
+
+
+@dataclasses.dataclass(frozen=True)
+class JointClearance(PlatformLoad):
+    play: float = 40e-6
+    friction: float = 2.0
+
+
+@dataclasses.dataclass(frozen=True)
+class LegCompliance(PlatformLoad):
+    leg_stiffness: float = 2.5e7
+    axis_stiffness: float = 3e7
+    guide_stiffness: float = 1e8
+
+
+@dataclasses.dataclass(frozen=True)
+class RailStraightness:
+    bow: tuple[float, ...] = (15e-6, -10e-6, 12e-6, -15e-6, 8e-6, 10e-6)
+    direction: tuple[float, ...] = (0.0, 1.0, 2.0, 3.0, 4.0, 5.0)
+
+
+@dataclasses.dataclass(frozen=True)
 class ThermalDrift:
     rate_k_per_h: float = 0.5
     robot_per_k: float = 11.5e-6
@@ -160,6 +226,9 @@ SETTINGS: dict[str, type] = {
     "slider_lead": SliderLead,
     "slider_backlash": SliderBacklash,
     "thermal_drift": ThermalDrift,
+    "joint_clearance": JointClearance,
+    "leg_compliance": LegCompliance,
+    "rail_straightness": RailStraightness,
 }
 EFFECTS: tuple[str, ...] = tuple(SETTINGS)
 PRESETS: tuple[str, ...] = ("table1", "none", "paper")
@@ -173,6 +242,7 @@ DEVICE_EFFECTS = (
     "link_sag",
     "thermal_drift",
 )
+LEG_EFFECTS = ("joint_clearance", "leg_compliance", "rail_straightness")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -189,6 +259,9 @@ class Effects:
     slider_lead: SliderLead | None = None
     slider_backlash: SliderBacklash | None = None
     thermal_drift: ThermalDrift | None = None
+    joint_clearance: JointClearance | None = None
+    leg_compliance: LegCompliance | None = None
+    rail_straightness: RailStraightness | None = None
 
     @classmethod
     def paper(cls) -> Effects:
@@ -198,6 +271,11 @@ class Effects:
     @property
     def active(self) -> bool:
         return any(getattr(self, name) is not None for name in EFFECTS)
+
+    @property
+    def loads_legs(self) -> bool:
+        """Whether an effect of the legs acts (`robot_joints` then needs `leg_offsets`)."""
+        return any(getattr(self, name) is not None for name in LEG_EFFECTS)
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -298,12 +376,62 @@ def carriage(motor: np.ndarray, approach: np.ndarray, fx: Effects) -> np.ndarray
     return out
 
 
-def robot_joints(motor: np.ndarray, approach: np.ndarray, t: np.ndarray, fx: Effects) -> np.ndarray:
+def leg_offsets(g: Geometry, carriages: np.ndarray, pose: np.ndarray, fx: Effects) -> np.ndarray:
+    """The slider offsets (N, 6) at which the rigid true robot `g` stands where the robot with
+    the legs' effects stands, its carriages at `carriages` (N, 6) and its platform at `pose`
+    (N, 6): the legs' play taken up by their axial forces, their elastic stretch, and the
+    rails' bow (first order, `sim_devices.leg_statics`)."""
+    pose = np.atleast_2d(np.asarray(pose, dtype=float))
+    lg = leg_statics.legs(g, pose)
+    dl = np.zeros((len(pose), 6))
+    for load in (fx.joint_clearance, fx.leg_compliance):
+        if load is None:
+            continue
+        force, moment = leg_statics.weight_load(
+            lg,
+            load.platform_mass_kg + load.device_mass_kg,
+            np.asarray(load.centre_of_mass),
+            load.leg_mass_kg,
+        )
+        t = leg_statics.leg_forces(lg, force, moment)
+        if isinstance(load, JointClearance):
+            dl = dl + 0.5 * load.play * np.tanh(t / load.friction)
+        else:
+            c2 = lg.rail_cos**2
+            compliance = 1.0 / load.leg_stiffness + c2 / load.axis_stiffness
+            compliance = compliance + (1.0 - c2) / load.guide_stiffness
+            dl = dl + t * compliance
+    if fx.rail_straightness is not None:
+        r = fx.rail_straightness
+        side, up = leg_statics.rail_normals(g.a)
+        ang = np.asarray(r.direction, dtype=float)[:, None]
+        normal = np.cos(ang) * side + np.sin(ang) * up  # (6, 3)
+        lo, hi = g.stroke[:, 0], g.stroke[:, 1]
+        s = (np.asarray(carriages, dtype=float) - lo) / (hi - lo)
+        e = 4.0 * s * (1.0 - s) * np.asarray(r.bow, dtype=float)  # (N, 6) off the line
+        e = np.nan_to_num(e)  # a rail without stroke limits in the geometry: straight
+        dl = dl + e * np.einsum("nci,ci->nc", lg.u, normal)
+    return leg_statics.slider_equivalent(lg, dl)
+
+
+def robot_joints(
+    motor: np.ndarray,
+    approach: np.ndarray,
+    t: np.ndarray,
+    fx: Effects,
+    legs: np.ndarray | None = None,
+) -> np.ndarray:
     """The slider positions (N, 6) at which the true geometry's forward kinematics gives the
-    robot's pose up to its thermal growth (`platform_pose`): the carriages' positions over the
-    structure's growth factor (every length of the robot grows alike about O, so the pose's
-    position grows by that factor and its orientation is unchanged)."""
+    robot's pose up to its thermal growth (`platform_pose`): the carriages' positions, plus
+    `legs`, the legs' effects as slider offsets (N, 6; `leg_offsets` at the pose where the
+    platform stands, needed when one of them acts), over the structure's growth factor (every
+    length of the robot grows alike about O, so the pose's position grows by that factor and its
+    orientation is unchanged)."""
     c = carriage(motor, approach, fx)
+    if fx.loads_legs:
+        if legs is None:
+            raise ValueError("the legs' effects need their slider offsets (leg_offsets)")
+        c = c + legs
     if fx.thermal_drift is None:
         return c
     return c / (1.0 + fx.thermal_drift.robot_per_k * temperature_rise(t, fx))[:, None]

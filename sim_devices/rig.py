@@ -65,6 +65,9 @@ TIME_EPS = 1e-9
 # s of rig time: while a servo reference moves, the device's signals with effects are solved at
 # most this often (`SimRig._device_signals`)
 MOVING_SOLVE = 0.1
+# m or rad: at rest the legs' effects are evaluated again when the pose has moved more than this
+# since they were (`SimRig._leg_offsets`)
+LEG_POSE_TOL = 1e-9
 
 
 class FramePort(Protocol):
@@ -184,6 +187,7 @@ class SimRig:
         self._approach = np.zeros(6)
         self._phi: float | None = None
         self._signals_at: tuple | None = None
+        self._legs_at: tuple | None = None  # the pose, rig time and legs' effects last evaluated
         self.t = 0.0
         self.ticks = 0
         db = load_database()
@@ -276,13 +280,32 @@ class SimRig:
     def sliders(self) -> np.ndarray:
         return np.array([a.position for a in self.axes])
 
-    def _joints(self, motor: np.ndarray) -> np.ndarray:
+    def _joints(self, motor: np.ndarray, moving: bool = False) -> np.ndarray:
         """The joint values of the true robot's forward kinematics at these motor positions."""
         if not self._fx.active:
             return motor
+        legs = self._leg_offsets(motor, moving) if self._fx.loads_legs else None
         return effects.robot_joints(
-            motor[None], self._approach[None], np.array([self.t]), self._fx
+            motor[None], self._approach[None], np.array([self.t]), self._fx, legs
         )[0]
+
+    def _leg_offsets(self, motor: np.ndarray, moving: bool) -> np.ndarray:
+        """The legs' effects (`effects.leg_offsets`) at the last tracked pose: evaluated again
+        whenever that pose has changed by more than LEG_POSE_TOL with the references at rest
+        (the pose and they settle together in a few ticks, the effects changing by a few
+        hundredths of the pose's change), and at most every MOVING_SOLVE s of rig time while a
+        reference moves (nothing is measured in motion)."""
+        pose = self._tracker.pose
+        last = self._legs_at
+        if last is not None:
+            age = self.t - last[1]
+            changed = np.max(np.abs(pose - last[0])) > LEG_POSE_TOL
+            if (moving and age < MOVING_SOLVE) or not (moving or changed):
+                return last[2]
+        c = effects.carriage(motor[None], self._approach[None], self._fx)
+        legs = effects.leg_offsets(self.truth, c, pose[None], self._fx)
+        self._legs_at = (pose.copy(), self.t, legs)
+        return legs
 
     def _device_signals(self, moving: bool = False) -> None:
         """With effects: the true pose with its thermal growth and what the device's sensors
@@ -320,7 +343,7 @@ class SimRig:
         moving = any(a.ref_vel != 0.0 or a.ref != a.target for a in self.axes)
         # near an end stop the pose follows the sliders exactly (a solve whenever they have moved
         # 10 um), so that a stop is judged on the exact pose
-        if not self._tracker.update(self._joints(lam), moving and not self._near):
+        if not self._tracker.update(self._joints(lam, moving), moving and not self._near):
             self._overtravel(limits.ASSEMBLY, "the true robot cannot assemble at these sliders")
             return
         if not np.array_equal(lam, self._ok_sliders):  # the rig moved: is it past a stop?

@@ -23,9 +23,12 @@ import numpy as np
 from calib import Geometry, Measurements, device_readings, forward_kinematics, inverse_kinematics
 from calib.workspace import Workspace, sample_postures
 from sim_devices.effects import (
+    LEG_EFFECTS,
     Effects,
     approach_directions,
+    carriage,
     device_signals,
+    leg_offsets,
     platform_pose,
     preset,
     robot_joints,
@@ -43,6 +46,10 @@ from sim_devices.sensors import (
 from sim_devices.truth import ErrorModel, true_geometry
 
 SECONDS_PER_POSTURE = 30.0  # s: move, settle and sample, as a campaign of the real rig paces it
+# the legs' effects depend on the pose they act at: solved by fixed-point passes from the pose
+# without them (each pass leaves a few hundredths of the last one's change, which is tens of um)
+LEG_PASSES = 2
+LEGS_OFF = dict.fromkeys(LEG_EFFECTS)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -134,8 +141,13 @@ def _measure(
     if fx.active:
         home = inverse_kinematics(nominal, np.array([[0.0, 0.0, nominal.L0, 0.0, 0.0, 0.0]]))[0]
         t = np.arange(n) * seconds_per_posture
-        lam_fk = robot_joints(lam_act, approach_directions(lam_cmd, home), t, fx)
+        approach = approach_directions(lam_cmd, home)
+        lam_fk = robot_joints(lam_act, approach, t, dataclasses.replace(fx, **LEGS_OFF))
         fk = forward_kinematics(truth, lam_fk, pose_cmd)
+        for _ in range(LEG_PASSES if fx.loads_legs else 0):  # the legs' loads at the true pose
+            at = np.where(fk.converged[:, None], fk.poses, pose_cmd)
+            legs = leg_offsets(truth, carriage(lam_act, approach, fx), at, fx)
+            fk = forward_kinematics(truth, robot_joints(lam_act, approach, t, fx, legs), at)
         pose_true = platform_pose(fk.poses, t, fx)
     else:
         fk = forward_kinematics(truth, lam_act, pose_cmd)

@@ -3,13 +3,12 @@ calibration with the paper's model (54 + 2 parameters, the identifier unchanged)
 with the paper's eight RMS figures; and `daq run` of the paper's campaign on the stepped clock,
 whose recorded readings carry the effects.
 
-Tolerances, stated: before calibration every RMS within a factor 1.5 of the paper's; after
-calibration phi within a factor 1.5 (the rotary encoder's coupling across the lower U joint is
-what limits it, as in the paper); x, y, z after calibration within a factor 4 below the paper's
-figures and at least 50 times above what the same campaign gives without the effects. The
-simulator's effects, at their stated magnitudes, leave position residuals 2.5 to 3.5 times
-smaller than the paper's (x 0.64, y 1.13, z 0.36 mm against 1.60, 3.61, 0.90 mm for this seed):
-whatever else limited the paper's calibration in position is not among them.
+Asserted (seed 1, 100 random postures): before calibration every RMS within a factor 1.5 of the
+paper's; after calibration phi within a factor 1.5, and x, y, z between a quarter of the paper's
+figures and 1.5 times them and at least 50 times what the same campaign gives without the
+effects; the calibration lowers every RMS, y at least tenfold. The factor 1.5 is not asserted
+for x, y, z after calibration, which this seed puts at 0.64, 1.13 and 0.36 mm against the
+paper's 1.60, 3.61 and 0.90 mm (the README's Table I section says what accounts for them).
 """
 
 from __future__ import annotations
@@ -33,7 +32,15 @@ from calib import (
 from calib.evaluation import compare
 from daq.rigfile import load_rig
 from sim_devices import synthesize, true_geometry
-from sim_devices.effects import approach_directions, device_signals, from_table, robot_joints
+from sim_devices.effects import (
+    LEG_EFFECTS,
+    approach_directions,
+    carriage,
+    device_signals,
+    from_table,
+    leg_offsets,
+    robot_joints,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"
@@ -136,11 +143,18 @@ def test_daq_run_of_the_paper_campaign_records_the_effects(tmp_path: Path, paper
     rig = load_rig(EXAMPLES / "paper-rig.toml")
     fx = from_table(rig.spec.sim.errors, rig.spec.sim.effects.table()).effects
     # the true pose: the carriages stand off the motors' readings by the screws' lead error and
-    # the backlash of the move into the posture (the thermal drift of a run this short is nil)
+    # the backlash of the move into the posture, the legs' effects act at the pose (the thermal
+    # drift of a run this short is nil)
     home = inverse_kinematics(rig.nominal, home_pose(rig.nominal)[None])[0]
     approach = approach_directions(rows["joints"], home)
     t = np.zeros(len(pose_cmd))
-    fk = forward_kinematics(truth, robot_joints(rows["joints"], approach, t, fx), pose_cmd)
+    rigid = dataclasses.replace(fx, **dict.fromkeys(LEG_EFFECTS))
+    fk = forward_kinematics(truth, robot_joints(rows["joints"], approach, t, rigid), pose_cmd)
+    for _ in range(2):  # the legs' play, stretch and bowed rails, at the pose they act at
+        legs = leg_offsets(truth, carriage(rows["joints"], approach, fx), fk.poses, fx)
+        fk = forward_kinematics(
+            truth, robot_joints(rows["joints"], approach, t, fx, legs), fk.poses
+        )
     assert np.all(fk.converged)
     sig = device_signals(truth, fk.poses, t, fx)
     coupling = rows["phi"] - fk.poses[:, 5]

@@ -279,6 +279,120 @@ def test_thermal_drift_grows_with_time() -> None:
     np.testing.assert_allclose(lam / j - 1, np.outer(d.robot_per_k * rise, np.ones(6)), atol=1e-15)
 
 
+def _leg_poses() -> np.ndarray:
+    """Postures of the paper's workspace: level, shifted and tilted platforms."""
+    return np.array(
+        [
+            [0.0, 0.0, NOMINAL.L0, 0.0, 0.0, 0.0],
+            [0.08, -0.05, NOMINAL.L0 - 0.01, 0.1, -0.08, 0.2],
+            [-0.1, 0.06, NOMINAL.L0 + 0.01, -0.1, 0.1, -0.25],
+            [0.05, 0.12, NOMINAL.L0, 0.1, 0.1, 0.1],
+        ]
+    )
+
+
+def _leg_forces(pose: np.ndarray, load: effects.PlatformLoad) -> np.ndarray:
+    from sim_devices import leg_statics
+
+    lg = leg_statics.legs(TRUTH, pose)
+    mass = load.platform_mass_kg + load.device_mass_kg
+    f, m = leg_statics.weight_load(lg, mass, np.asarray(load.centre_of_mass), load.leg_mass_kg)
+    return leg_statics.leg_forces(lg, f, m)
+
+
+def test_leg_forces_hold_the_platform() -> None:
+    """The legs' axial forces balance the platform's weight (and its moment about P); at home
+    every leg is in tension, elsewhere in the workspace some legs push."""
+    from sim_devices import leg_statics
+
+    load = effects.PlatformLoad()
+    p = _leg_poses()
+    lg = leg_statics.legs(TRUTH, p)
+    t = _leg_forces(p, load)
+    weight = (load.platform_mass_kg + load.device_mass_kg + 3 * load.leg_mass_kg) * effects.G
+    np.testing.assert_allclose(np.einsum("nc,nci->ni", t, lg.u), [[0, 0, weight]] * 4, atol=1e-9)
+    assert np.all(t[0] > 0) and np.any(t < 0)
+
+
+def test_joint_clearance_follows_the_legs_load() -> None:
+    """With play in the legs' joints, a leg in tension stands half its play longer, one in
+    compression half its play shorter: the slider offsets are +/- play / 2 / (a.u), their sign
+    that of the leg's force; the same leg changes sign between postures."""
+    from sim_devices import leg_statics
+
+    fx = only("joint_clearance", play=40e-6, friction=1e-3)
+    p = _leg_poses()
+    t = _leg_forces(p, fx.joint_clearance)
+    off = effects.leg_offsets(TRUTH, inverse_kinematics(TRUTH, p), p, fx)
+    lg = leg_statics.legs(TRUTH, p)
+    np.testing.assert_allclose(off * lg.rail_cos, 20e-6 * np.sign(t), atol=1e-12)
+    flips = np.any(t > 0, axis=0) & np.any(t < 0, axis=0)
+    assert np.any(flips)  # the legs' play is not one constant leg length
+
+
+def test_leg_compliance_stretches_the_legs_with_their_force() -> None:
+    """The legs' stretch is their force times the chain's compliance (leg, screw along the rail,
+    guide across it): in proportion to the load, a few micrometres for the paper's."""
+    from sim_devices import leg_statics
+
+    fx = only("leg_compliance")
+    c = fx.leg_compliance
+    p = _leg_poses()
+    lam = inverse_kinematics(TRUTH, p)
+    lg = leg_statics.legs(TRUTH, p)
+    t = _leg_forces(p, c)
+    k = lg.rail_cos**2
+    compliance = 1 / c.leg_stiffness + k / c.axis_stiffness + (1 - k) / c.guide_stiffness
+    off = effects.leg_offsets(TRUTH, lam, p, fx)
+    np.testing.assert_allclose(off * lg.rail_cos, t * compliance, rtol=1e-12)
+    assert 1e-6 < np.max(np.abs(off)) < 2e-5
+    heavy = dataclasses.replace(
+        c, platform_mass_kg=2 * c.platform_mass_kg, device_mass_kg=2 * c.device_mass_kg
+    )
+    heavy = dataclasses.replace(heavy, leg_mass_kg=2 * c.leg_mass_kg)
+    double = effects.leg_offsets(TRUTH, lam, p, Effects(leg_compliance=heavy))
+    np.testing.assert_allclose(double, 2 * off, rtol=1e-12)
+
+
+def test_rail_straightness_bows_along_the_stroke() -> None:
+    """A bowed rail puts the carriage off the model's straight rail by nothing at the stroke's
+    ends and `bow` at mid-stroke: the slider offset is bow 4 s (1 - s) (u . normal) / (a.u)."""
+    from sim_devices import leg_statics
+
+    fx = only("rail_straightness")
+    r = fx.rail_straightness
+    p = np.repeat(_leg_poses()[:1], 3, axis=0)
+    lo, hi = TRUTH.stroke[:, 0], TRUTH.stroke[:, 1]
+    carriages = np.stack([lo, 0.5 * (lo + hi), hi])
+    off = effects.leg_offsets(TRUTH, carriages, p, fx)
+    np.testing.assert_allclose(off[[0, 2]], 0.0, atol=1e-15)
+    lg = leg_statics.legs(TRUTH, p[:1])
+    side, up = leg_statics.rail_normals(TRUTH.a)
+    ang = np.asarray(r.direction)[:, None]
+    normal = np.cos(ang) * side + np.sin(ang) * up
+    expect = np.asarray(r.bow) * np.einsum("ci,ci->c", lg.u[0], normal) / lg.rail_cos[0]
+    np.testing.assert_allclose(off[1], expect, rtol=1e-12)
+    assert np.max(np.abs(off[1])) > 1e-6
+
+
+@pytest.mark.parametrize("name", effects.LEG_EFFECTS)
+def test_a_campaign_stands_where_the_legs_effects_put_it(name: str) -> None:
+    """In a synthetic campaign with a leg effect alone, the true pose is the rigid true robot's
+    at the motors plus the effect's slider offsets evaluated at that pose (the fixed point
+    solved to well under a micrometre), and it differs from the pose without the effect."""
+    fx = Effects.paper().only(name)
+    a = synthesize(NOMINAL, 20, 2, errors="table1", effects=fx)
+    b = synthesize(NOMINAL, 20, 2, errors="table1")
+    ok = a.valid & b.valid
+    lam_true = inverse_kinematics(a.truth, a.pose_true[ok])
+    lam_b = inverse_kinematics(b.truth, b.pose_true[ok])  # the motors: no other effect acts
+    expect = lam_b + effects.leg_offsets(a.truth, lam_b, a.pose_true[ok], fx)
+    np.testing.assert_allclose(lam_true, expect, atol=2e-7)
+    assert np.max(np.abs(lam_true - lam_b)) > 2e-6
+    with pytest.raises(ValueError, match="need their slider offsets"):
+        effects.robot_joints(lam_b, np.zeros_like(lam_b), np.zeros(len(lam_b)), fx)
+
+
 # -- the rig file ------------------------------------------------------------------------------
 
 
@@ -309,6 +423,17 @@ def test_thermal_drift_grows_with_time() -> None:
         ("thermal_drift", "robot_per_k", 1.2e-5, "robot_per_k", 1.2e-5),
         ("thermal_drift", "link_per_k", 2.4e-5, "link_per_k", 2.4e-5),
         ("thermal_drift", "inclinometer_zero_per_k", 5e-6, "inclinometer_zero_per_k", 5e-6),
+        ("joint_clearance", "play", 6e-5, "play", 6e-5),
+        ("joint_clearance", "friction", 5.0, "friction", 5.0),
+        ("joint_clearance", "platform_mass_kg", 12.0, "platform_mass_kg", 12.0),
+        ("leg_compliance", "device_mass_kg", 4.0, "device_mass_kg", 4.0),
+        ("leg_compliance", "leg_mass_kg", 2.0, "leg_mass_kg", 2.0),
+        ("leg_compliance", "centre_of_mass", [0.0, 0.01, 0.05], "centre_of_mass", (0, 0.01, 0.05)),
+        ("leg_compliance", "leg_stiffness", 4e7, "leg_stiffness", 4e7),
+        ("leg_compliance", "axis_stiffness", 5e7, "axis_stiffness", 5e7),
+        ("leg_compliance", "guide_stiffness", 2e8, "guide_stiffness", 2e8),
+        ("rail_straightness", "bow", [1e-5] * 6, "bow", (1e-5,) * 6),
+        ("rail_straightness", "direction", [0.5] * 6, "direction", (0.5,) * 6),
     ],
 )
 def test_every_effects_key_reaches_its_setting(effect, key, value, field, expected) -> None:
@@ -383,8 +508,8 @@ def _move(rig: SimRig, targets: np.ndarray, seconds: float = 3.0) -> None:
 def test_the_real_time_rig_applies_the_same_effects() -> None:
     """SimRig with the paper's effects, moved to a tilted posture: the true pose is the true
     robot's at the carriages (lead error and backlash of the last move, the motors being what the
-    encoders read), and what the device's sensors measure is `effects.device_signals` there;
-    the encoder's angle is not the Euler phi."""
+    encoders read) with the legs' effects at that pose, and what the device's sensors measure is
+    `effects.device_signals` there; the encoder's angle is not the Euler phi."""
     fx = preset("paper").effects
     rig = SimRig(NOMINAL, TRUTH, SimConfig(effects=fx), ScaledClock(1.0))
     rig.advance(0.2)
@@ -393,7 +518,10 @@ def test_the_real_time_rig_applies_the_same_effects() -> None:
     motor = rig.sliders()
     approach = rig._approach[None]
     t = np.array([rig._signals_at[1]])
-    joints = effects.robot_joints(motor[None], approach, t, fx)
+    legs = effects.leg_offsets(
+        TRUTH, effects.carriage(motor[None], approach, fx), rig._tracker.pose[None], fx
+    )
+    joints = effects.robot_joints(motor[None], approach, t, fx, legs)
     fk_pose = effects.platform_pose(rig._tracker.pose[None], t, fx)
     np.testing.assert_allclose(
         inverse_kinematics(TRUTH, rig._tracker.pose[None]), joints, atol=1e-9
