@@ -7,7 +7,8 @@ parameter carries a random error of millimetre or milliradian size.
 
 Only geometric errors live here (the identifier's 54 + 2 parameters); what the paper's model
 cannot describe - U-joint offsets, what the inclinometer and the encoder really measure, sensor
-non-linearities, the sliders' lead error and backlash, thermal drift - is in
+non-linearities, the sliders' lead error and backlash, thermal drift, the legs' joint play and
+compliance, the rails' bow - is in
 `sim_devices.effects` (preset "paper": these errors and every effect).
 """
 

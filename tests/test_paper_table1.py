@@ -58,7 +58,7 @@ def table1(errors: str, seed: int = 1, n: int = 100) -> tuple[np.ndarray, np.nda
     camp = synthesize(nominal, n, seed, errors=errors)
     m = camp.measurements.subset(camp.valid)
     r = identify(nominal, m, IdentifyOptions(max_nfev=400))
-    assert r.success and r.n_used == len(m) >= 0.8 * n  # 81 of 100 inside the LVDT range
+    assert r.success and r.n_used == len(m) >= 0.8 * n  # 82 of 100 inside the LVDT range
     c = compare(nominal, r.identified, m)
     return c.before.rms * TO_PAPER_UNITS, c.after.rms * TO_PAPER_UNITS
 
