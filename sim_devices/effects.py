@@ -100,10 +100,11 @@ evaluates at the true pose), `platform_pose` (the thermal growth of the pose) an
 converter). `sim_devices.synth` and the real-time rig (`sim_devices.rig`) call the same
 functions. Not modelled: play and compliance of the device link's joints (they carry the lower
 half's weight, vertical in every posture: an offset of P along Z that changes by a few
-micrometres with the pins' tilt, the rest of which the model's base parameters absorb), the LVDT's and the encoder's mounts (the telescopic link carries no axial
-load and the encoder's shaft only its seal's friction torque: below a micrometre and a
-microradian), the servo transient's effect on the backlash (the carriage takes the flank of the
-commanded move), temperature gradients, sensor dynamics.
+micrometres with the pins' tilt, the rest of which the model's base parameters absorb), the
+LVDT's and the encoder's mounts (the telescopic link carries no axial load and the encoder's
+shaft only its seal's friction torque: below a micrometre and a microradian), the servo
+transient's effect on the backlash (the carriage takes the flank of the commanded move),
+temperature gradients, sensor dynamics.
 """
 
 from __future__ import annotations
