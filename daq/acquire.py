@@ -1,7 +1,8 @@
 """Per-channel sample windows: what the runtime keeps of each channel's readings, the settle
 test over a trailing window, and the statistics of an acquisition window.
 
-Pure bookkeeping over `drivers.events.Reading`s; times are clock seconds (the readings'
+Pure bookkeeping over `drivers.events.Reading`s (and `ReadingBlock`s, many valid readings of a
+channel at once: the same as their readings one by one); times are clock seconds (the readings'
 `t_source`, else `t_clock`). Not modelled: filtering or outlier rejection inside a window (a
 window that saw a health event is judged by the fault policy instead).
 """
@@ -12,10 +13,11 @@ import collections
 import dataclasses
 import math
 from collections.abc import Iterable, Mapping
+from typing import Any
 
 import numpy as np
 
-from drivers.events import Reading
+from drivers.events import Reading, ReadingBlock
 
 
 def reading_time(r: Reading) -> float:
@@ -40,20 +42,86 @@ class ChannelStats:
 
 
 class ChannelWindow:
-    """The recent readings of one channel, kept for `keep_s` clock seconds."""
+    """The recent readings of one channel, kept for `keep_s` clock seconds (at least: a block
+    goes once all of it is older)."""
 
     def __init__(self, keep_s: float) -> None:
         self.keep_s = keep_s
-        self.buf: collections.deque[Reading] = collections.deque()
+        # a Reading, or a ReadingBlock with its earliest and latest source times
+        self.buf: collections.deque[Reading | tuple[ReadingBlock, float, float]] = (
+            collections.deque()
+        )
 
     def add(self, r: Reading) -> None:
         self.buf.append(r)
-        t = reading_time(r)
-        while self.buf and reading_time(self.buf[0]) < t - self.keep_s:
+        self._prune(reading_time(r))
+
+    def add_block(self, b: ReadingBlock) -> None:
+        if not len(b):
+            return
+        self.buf.append((b, float(b.t_source.min()), float(b.t_source.max())))
+        self._prune(float(b.t_source[-1]))
+
+    def _prune(self, t: float) -> None:
+        while self.buf:
+            first = self.buf[0]
+            latest = first[2] if isinstance(first, tuple) else reading_time(first)
+            if latest >= t - self.keep_s:
+                return
             self.buf.popleft()
 
     def since(self, t0: float) -> list[Reading]:
-        return [r for r in self.buf if reading_time(r) >= t0]
+        out: list[Reading] = []
+        for item in self.buf:
+            if isinstance(item, tuple):
+                if item[2] >= t0:
+                    out += [r for r in item[0].readings() if reading_time(r) >= t0]
+            elif reading_time(item) >= t0:
+                out.append(item)
+        return out
+
+    def columns(self, t0: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Times, values and validity of the readings since `t0` (as `since`), as arrays."""
+        ts: list[Any] = []
+        vs: list[Any] = []
+        ok: list[Any] = []
+        singles: list[Reading] = []
+
+        def flush() -> None:
+            if singles:
+                ts.append(np.array([reading_time(r) for r in singles], dtype=float))
+                vs.append(np.array([r.value for r in singles], dtype=float))
+                ok.append(np.array([r.valid for r in singles], dtype=bool))
+                singles.clear()
+
+        for item in self.buf:
+            if isinstance(item, tuple):
+                b, lo, hi = item
+                if hi < t0:
+                    continue
+                flush()
+                if lo >= t0:
+                    ts.append(b.t_source)
+                    vs.append(b.values)
+                else:
+                    m = b.t_source >= t0
+                    ts.append(b.t_source[m])
+                    vs.append(b.values[m])
+                ok.append(np.ones(len(ts[-1]), dtype=bool))
+            elif reading_time(item) >= t0:
+                singles.append(item)
+        flush()
+        if not ts:
+            return np.zeros(0), np.zeros(0), np.zeros(0, dtype=bool)
+        if len(ts) == 1:
+            return ts[0], vs[0], ok[0]
+        return np.concatenate(ts), np.concatenate(vs), np.concatenate(ok)
+
+    def stats(self, t0: float, t1: float) -> ChannelStats:
+        """`window_stats` of the readings taken in [t0, t1]."""
+        t, v, ok = self.columns(t0)
+        inside = t <= t1
+        return _stats(v[inside & ok], int(np.count_nonzero(inside & ~ok)))
 
     def stable(self, now: float, window_s: float, tolerance: float) -> bool:
         """True if the channel has stopped moving: over [now - window_s, now] the straight line
@@ -66,13 +134,11 @@ class ChannelWindow:
         fitted drift's own noise is about 3.5 sigma / sqrt(n) over n samples, well inside the
         default tolerances at the default rates.
         """
-        rs = self.since(now - window_s)
-        if len(rs) < 3 or any(not r.valid for r in rs):
+        t, v, ok = self.columns(now - window_s)
+        if len(t) < 3 or not ok.all():
             return False
-        t = np.array([reading_time(r) for r in rs])
         if t[0] > now - 0.8 * window_s:
             return False  # the window is not covered yet
-        v = np.array([r.value for r in rs])
         tc = t - t.mean()
         denom = float(tc @ tc)
         if denom <= 0.0:
@@ -89,9 +155,13 @@ def window_stats(readings: Iterable[Reading]) -> ChannelStats:
             values.append(r.value)
         else:
             invalid += 1
-    if not values:
+    return _stats(np.asarray(values, dtype=float), invalid)
+
+
+def _stats(a: np.ndarray, invalid: int) -> ChannelStats:
+    """The statistics of the valid values `a`, with `invalid` invalid ones."""
+    if not a.size:
         return dataclasses.replace(ChannelStats.empty(), invalid=invalid)
-    a = np.asarray(values, dtype=float)
     std = float(a.std(ddof=1)) if a.size > 1 else 0.0
     return ChannelStats(float(a.mean()), std, int(a.size), float(a.min()), float(a.max()), invalid)
 

@@ -100,6 +100,7 @@ class _Table:
         self.ds = {c.name: group[c.name] for c in self.columns}
         self.n = int(self.ds[self.columns[0].name].shape[0]) if self.columns else 0
         self.pending: list[Mapping[str, Any]] = []
+        self.parts: list[dict[str, np.ndarray]] = []  # encoded columns, in the order added
 
     @staticmethod
     def create(group: h5py.Group, columns: Sequence[Column]) -> None:
@@ -121,14 +122,37 @@ class _Table:
             raise ValueError(f"row lacks columns {missing}")
         self.pending.append(row)
 
+    def add_block(self, block: Mapping[str, Any]) -> None:
+        """Buffer many rows at once, a column each (arrays of one length, or scalars repeated),
+        after the rows buffered so far."""
+        missing = [c.name for c in self.columns if c.name not in block]
+        if missing:
+            raise ValueError(f"block lacks columns {missing}")
+        self._encode_pending()
+        m = max((np.shape(v)[0] for v in block.values() if np.ndim(v)), default=1)
+        part = {}
+        for c in self.columns:
+            a = np.asarray(block[c.name], dtype=c.h5dtype())
+            part[c.name] = np.broadcast_to(a, (m, *c.shape)) if a.ndim == len(c.shape) else a
+        self.parts.append(part)
+
+    def _encode_pending(self) -> None:
+        rows, self.pending = self.pending, []
+        if rows:
+            self.parts.append(
+                {c.name: _encode([r[c.name] for r in rows], c.h5dtype()) for c in self.columns}
+            )
+
     def write(self) -> int:
         """Write the buffered rows; returns how many were written."""
-        rows, self.pending = self.pending, []
-        if not rows:
+        self._encode_pending()
+        parts, self.parts = self.parts, []
+        if not parts:
             return 0
-        m = len(rows)
+        m = sum(len(p[self.columns[0].name]) for p in parts)
         for c in self.columns:
-            data = _encode([r[c.name] for r in rows], c.h5dtype())
+            chunks = [p[c.name] for p in parts]
+            data = chunks[0] if len(chunks) == 1 else np.concatenate(chunks)
             ds = self.ds[c.name]
             ds.resize((self.n + m, *c.shape))
             ds[self.n : self.n + m] = data
@@ -260,6 +284,11 @@ class Recorder:
     def add(self, table: str, row: Mapping[str, Any]) -> None:
         """Buffer one row of a stream table; written at the next flush."""
         self.tables[table].add(row)
+
+    def add_block(self, table: str, block: Mapping[str, Any]) -> None:
+        """Buffer many rows of a stream table at once (a column each); written at the next
+        flush, in order with the rows added one by one."""
+        self.tables[table].add_block(block)
 
     def add_posture(self, row: Mapping[str, Any]) -> None:
         """Append one completed posture and make it durable (flush and fsync) with every stream."""

@@ -106,6 +106,8 @@ def _read_recording(path: Path, transports: dict[str, str]) -> Recording:
             rx = (flags & SENT) == 0
             if kind == "can":
                 data = [bytes(d[:n]) for d, n in zip(cols["data"], cols["dlc"], strict=True)]
+                payload = np.array(cols["data"][rx], dtype=np.uint8).reshape(-1, 8)
+                payload[np.arange(8) >= np.minimum(cols["dlc"][rx], 8)[:, None]] = 0
                 received[name] = Recorded(
                     t_clock=cols["t_clock"][rx],
                     t_host=cols["t_host"][rx],
@@ -113,6 +115,7 @@ def _read_recording(path: Path, transports: dict[str, str]) -> Recording:
                     ids=cols["id"][rx],
                     stamps=cols["stamp"][rx],
                     extended=(flags[rx] & 1).astype(bool),
+                    payload=payload,
                 )
                 sent[name] = [
                     (float(t), int(i), d)

@@ -36,15 +36,15 @@ from typing import Any
 
 import numpy as np
 
-from daq.acquire import ChannelStats, ChannelWindow, all_stable, reading_time, window_stats
+from daq.acquire import ChannelStats, ChannelWindow, all_stable
 from daq.boundary import CommandFaultError
 from daq.fault_policy import FaultPolicy
 from daq.observers import Observers, RunObserver
 from daq.recorder import Column, Recorder
 from daq.run_control import RunControl
 from drivers.clock import wall_map
-from drivers.events import HealthEvent, Reading, Recovered, SequenceGap, Stale
-from drivers.tap import RawRecord
+from drivers.events import HealthEvent, Reading, ReadingBlock, Recovered, SequenceGap, Stale
+from drivers.tap import FrameBlock, RawRecord
 
 log = logging.getLogger(__name__)
 
@@ -201,7 +201,7 @@ class CampaignRuntime:
         self.windows = {name: ChannelWindow(keep) for name in roles.measured()}
         self._by_source = {dc: name for name, dc in roles.measured().items()}
         self.events: list[HealthEvent] = []
-        self._raw: collections.deque[RawRecord] = collections.deque()
+        self._raw: collections.deque[RawRecord | FrameBlock] = collections.deque()
         self._tasks: list[asyncio.Task[None]] = []
         self._posture = -1
         # the first `keep_rows` posture rows recorded by this runtime (an adaptive campaign's first
@@ -213,9 +213,11 @@ class CampaignRuntime:
     # -- plumbing -------------------------------------------------------------------------------
     async def start(self) -> None:
         for t in self.conn.transports.values():
-            t.taps.add(self._raw.append)  # deque.append is safe from a reader thread
+            # deque.append is safe from a reader thread; a replay taps blocks of frames whole
+            t.taps.add(self._raw.append, blocks=True)
         for dev, driver in self.conn.drivers.items():
-            self._tasks.append(asyncio.create_task(self._readings(dev, driver.subscribe())))
+            q = _subscribe(driver)
+            self._tasks.append(asyncio.create_task(self._readings(dev, q)))
             self._tasks.append(asyncio.create_task(self._events(driver.events())))
         self._tasks.append(asyncio.create_task(self._drain_raw()))
         self.event("start", "runtime", "")
@@ -230,11 +232,15 @@ class CampaignRuntime:
                 await task
         self._drain_once()
 
-    async def _readings(self, dev: str, q: asyncio.Queue[Reading]) -> None:
+    async def _readings(self, dev: str, q: asyncio.Queue[Reading | ReadingBlock]) -> None:
         while True:
             r = await q.get()
             name = self._by_source.get((dev, r.channel))
-            if name is not None:
+            if name is None:
+                continue
+            if isinstance(r, ReadingBlock):
+                self.windows[name].add_block(r)
+            else:
                 self.windows[name].add(r)
 
     async def _events(self, q: asyncio.Queue[HealthEvent]) -> None:
@@ -277,7 +283,20 @@ class CampaignRuntime:
             table = f"raw/{r.kind}/{r.transport}"
             if table not in self.rec.tables:
                 continue
-            if r.kind == "can":
+            if isinstance(r, FrameBlock):
+                self.rec.add_block(
+                    table,
+                    {
+                        "t_clock": r.t_clock,
+                        "t_host": r.t_host,
+                        "stamp": r.stamps,
+                        "id": r.ids,
+                        "flags": r.extended.astype(np.uint8),
+                        "dlc": r.dlc,
+                        "data": r.payload,
+                    },
+                )
+            elif r.kind == "can":
                 data = np.zeros(8, dtype=np.uint8)
                 data[: len(r.data)] = np.frombuffer(r.data[:8], dtype=np.uint8)
                 self.rec.add(
@@ -489,10 +508,7 @@ class CampaignRuntime:
         t0 = self.clock.now()
         await self.clock.sleep(self.opt.acquire_s)
         t1 = self.clock.now()
-        stats = {
-            name: window_stats(r for r in w.since(t0) if reading_time(r) <= t1)
-            for name, w in self.windows.items()
-        }
+        stats = {name: w.stats(t0, t1) for name, w in self.windows.items()}
         # events about the window can be detected after it (a Stale proven by a later frame):
         # wait the drivers' detection latency before the window is judged
         await self.clock.sleep(self.opt.judge_delay_s)
@@ -693,6 +709,14 @@ class CampaignRuntime:
                 f"after the last posture: {detail}; the fault policy aborts the campaign "
                 "(data kept: resume with daq run --resume)"
             )
+
+
+def _subscribe(driver: Any) -> asyncio.Queue[Any]:
+    """A driver's readings; in blocks where it hands them so (`DriverBase.subscribe`)."""
+    try:
+        return driver.subscribe(blocks=True)
+    except TypeError:  # a driver that hands readings one by one only
+        return driver.subscribe()
 
 
 def _detail(ev: HealthEvent) -> str:

@@ -43,7 +43,9 @@ import dataclasses
 import logging
 import math
 import time
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+import numpy as np
 
 from drivers.clock import Clock
 from drivers.events import (
@@ -53,6 +55,7 @@ from drivers.events import (
     NoiseBurst,
     ParseError,
     Reading,
+    ReadingBlock,
     Recovered,
     SequenceGap,
     Stale,
@@ -60,6 +63,9 @@ from drivers.events import (
     StuckValue,
     TransportDown,
 )
+
+if TYPE_CHECKING:
+    from drivers.stream import ChannelStream
 
 log = logging.getLogger(__name__)
 
@@ -198,7 +204,8 @@ class DriverBase:
         self.check_interval = max(self.period, self.stale_limit / 10.0)
         self._health = {ch: ChannelHealth() for ch in channels}
         self._latest: dict[str, Reading] = {}
-        self._readers: list[asyncio.Queue[Reading]] = []
+        self._readers: list[asyncio.Queue[Any]] = []
+        self._block_readers: set[int] = set()  # the queues that take a ReadingBlock whole
         self._listeners: list[asyncio.Queue[HealthEvent]] = []
         self._warned: set[int] = set()
         self._watchdog: asyncio.Task[None] | None = None
@@ -208,9 +215,13 @@ class DriverBase:
         self._first_evidence: float | None = None  # source time of the first frame since start
 
     # -- the Driver protocol -----------------------------------------------------------------
-    def subscribe(self, maxsize: int = 0) -> asyncio.Queue[Reading]:
-        q: asyncio.Queue[Reading] = asyncio.Queue(maxsize)
+    def subscribe(self, maxsize: int = 0, *, blocks: bool = False) -> asyncio.Queue[Any]:
+        """A queue of this driver's readings; `blocks`: readings taken together (a replay's
+        batch path) come as one `ReadingBlock`, else each comes as a `Reading`."""
+        q: asyncio.Queue[Any] = asyncio.Queue(maxsize)
         self._readers.append(q)
+        if blocks:
+            self._block_readers.add(id(q))
         return q
 
     def events(self, maxsize: int = 0) -> asyncio.Queue[HealthEvent]:
@@ -294,6 +305,45 @@ class DriverBase:
             except asyncio.QueueFull:
                 self._health[r.channel].dropped_readings += 1
                 self._refused(q, "readings")
+
+    def _publish_block(self, block: ReadingBlock, latest: Reading) -> None:
+        """Publish valid readings of one channel taken together (`drivers.stream`): whole to the
+        queues that take blocks, one by one to the others; `latest` is the last of them."""
+        self._latest[block.channel] = latest
+        readings: list[Reading] | None = None
+        for q in self._readers:
+            if id(q) in self._block_readers:
+                try:
+                    q.put_nowait(block)
+                except asyncio.QueueFull:
+                    self._health[block.channel].dropped_readings += len(block)
+                    self._refused(q, "readings")
+                continue
+            if readings is None:
+                readings = block.readings()
+            for r in readings:
+                try:
+                    q.put_nowait(r)
+                except asyncio.QueueFull:
+                    self._health[r.channel].dropped_readings += 1
+                    self._refused(q, "readings")
+
+    # -- the batch path of a replay (`drivers.stream`) ------------------------------------------
+    def frame_streams(
+        self, ids: np.ndarray, words: np.ndarray, dlc: np.ndarray
+    ) -> list[ChannelStream] | None:
+        """This driver's channels in a whole recorded stream of CAN frames (`ids`, payloads as
+        little-endian uint64 `words`, lengths `dlc`), converted and checked ahead; None: this
+        driver takes its frames one by one only."""
+        return None
+
+    def stream_resumes(self, s: ChannelStream, a: int) -> bool:
+        """Whether the driver's own conversion state (beyond its channels' health) is the one
+        the stream assumes before sample a (a counter's unwrapped count)."""
+        return True
+
+    def stream_taken(self, s: ChannelStream, k: int) -> None:
+        """The driver's own conversion state after sample k of the stream (taken whole)."""
 
     def _set_status(self, ch: str, status: Status, t_clock: float, t_host: float) -> None:
         h = self._health[ch]

@@ -12,12 +12,14 @@ import math
 from collections.abc import Sequence
 
 import can
+import numpy as np
 
 from drivers.base import DriverBase
 from drivers.can_transport import source_time
 from drivers.clock import Clock
 from drivers.conversions import unwrap
 from drivers.dbc import load_database
+from drivers.frame_layout import FrameLayout
 from drivers.settings import (
     CHANNEL,
     FINITE,
@@ -33,6 +35,7 @@ from drivers.settings import (
     one_of,
     validated,
 )
+from drivers.stream import ChannelStream, channel_stream
 from drivers.transport import Transport
 
 _COUNTER = {
@@ -101,6 +104,46 @@ class CounterBoard(DriverBase):
         self._raw: dict[str, int | None] = dict.fromkeys(channels)
         self.transport = transport
         transport.subscribe(self._msgs.keys(), self)
+
+    def frame_streams(
+        self, ids: np.ndarray, words: np.ndarray, dlc: np.ndarray
+    ) -> list[ChannelStream] | None:
+        """Every channel's samples in a recorded stream (`DriverBase.frame_streams`): the
+        unwrapped count as `on_frame` unwraps it, frame after frame from a fresh driver."""
+        out = []
+        span = 1 << self.counter_bits
+        for fid, (ch, spec) in self._msgs.items():
+            layout = FrameLayout.of(spec)
+            if layout is None:
+                return None
+            pos = np.flatnonzero(ids == fid)
+            sig = layout.decode(words[pos])
+            raw = sig["COUNT"] % span
+            delta = np.zeros(len(raw), dtype=np.int64)
+            delta[1:] = (raw[1:] - raw[:-1]) % span
+            delta[delta >= span // 2] -= span
+            if len(raw):
+                delta[0] = raw[0] - span if raw[0] >= span // 2 else raw[0]
+            total = np.cumsum(delta)
+            ok = (dlc[pos] >= layout.length) & (sig["FAULT"] == 0)
+            values = total.astype(np.float64) * self.scale + self.offsets[ch]
+            out.append(
+                channel_stream(
+                    self, ch, pos, values, raw, sig["SEQ"], ok, {"total": total, "raw": raw}
+                )
+            )
+        return out
+
+    def stream_resumes(self, s: ChannelStream, a: int) -> bool:
+        if a == 0:
+            return self._total[s.channel] is None and self._raw[s.channel] is None
+        return self._total[s.channel] == int(s.extra["total"][a - 1]) and self._raw[
+            s.channel
+        ] == int(s.extra["raw"][a - 1])
+
+    def stream_taken(self, s: ChannelStream, k: int) -> None:
+        self._total[s.channel] = int(s.extra["total"][k])
+        self._raw[s.channel] = int(s.extra["raw"][k])
 
     def on_frame(self, msg: can.Message, t_clock: float, t_host: float) -> None:
         ch, spec = self._msgs[msg.arbitration_id]

@@ -17,6 +17,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal
 
+import numpy as np
+
 Status = Literal["ok", "stale", "fault", "disconnected", "starting"]
 
 
@@ -128,3 +130,32 @@ class Recovered(HealthEvent):
     """A channel that was stale, faulty or disconnected delivers valid data again."""
 
     previous: str = ""
+
+
+@dataclasses.dataclass(frozen=True)
+class ReadingBlock:
+    """Many valid readings of one channel at once (status ok), received together: one clock and
+    wall time for all, and per reading its value, raw value and source time. `readings()` gives
+    them as `Reading`s, in order."""
+
+    driver: str
+    channel: str
+    values: np.ndarray  # float64
+    raws: np.ndarray  # int64
+    t_clock: float
+    t_host: float
+    t_source: np.ndarray  # float64
+    unit: str = ""
+
+    def __len__(self) -> int:
+        return len(self.values)
+
+    def readings(self) -> list[Reading]:
+        return [
+            Reading(
+                self.driver, self.channel, v, r, self.t_clock, self.t_host, True, "ok", t, self.unit
+            )
+            for v, r, t in zip(
+                self.values.tolist(), self.raws.tolist(), self.t_source.tolist(), strict=True
+            )
+        ]

@@ -14,12 +14,14 @@ import math
 from collections.abc import Mapping
 
 import can
+import numpy as np
 
 from drivers.base import DriverBase
 from drivers.can_transport import source_time
 from drivers.clock import Clock
 from drivers.conversions import inclination_from_code, inclination_linear
 from drivers.dbc import load_database
+from drivers.frame_layout import FrameLayout
 from drivers.settings import (
     ADC_BITS,
     RANGE_V,
@@ -37,6 +39,7 @@ from drivers.settings import (
     table_of,
     validated,
 )
+from drivers.stream import ChannelStream, channel_stream
 from drivers.transport import Transport
 
 SETTINGS = {
@@ -113,6 +116,37 @@ class Inclinometer(DriverBase):
             scale_v_per_g=self.scale[ch],
             bias_v=self.bias[ch],
         )
+
+    def frame_streams(
+        self, ids: np.ndarray, words: np.ndarray, dlc: np.ndarray
+    ) -> list[ChannelStream] | None:
+        """Both axes' samples in a recorded stream (`DriverBase.frame_streams`), decoded as
+        `decode` decodes them (the sine law with `math.asin`, sample by sample)."""
+        layout = FrameLayout.of(self._spec)
+        if layout is None:
+            return None
+        pos = np.flatnonzero(ids == self._spec.frame_id)
+        sig = layout.decode(words[pos])
+        frame_ok = (dlc[pos] >= layout.length) & (sig["FAULT"] == 0) & (sig["OVERRANGE"] == 0)
+        half = 1 << (self.adc_bits - 1)
+        out = []
+        for ch, signal in self.signals.items():
+            code = sig[signal]
+            volts = code * (2.0 * self.range_v / (1 << self.adc_bits))
+            if self.law == "linear":
+                full_scale = math.radians(30.0)
+                angle = (volts - self.bias[ch]) / self.range_v * full_scale
+                ok = frame_ok.copy()
+            else:
+                x = (volts - self.bias[ch]) / self.scale[ch]
+                ok = frame_ok & (np.abs(x) <= 1.0)
+                angle = np.array(
+                    [math.asin(v) if abs(v) <= 1.0 else math.nan for v in x.tolist()],
+                    dtype=np.float64,
+                )
+            ok &= (-half < code) & (code < half - 1)
+            out.append(channel_stream(self, ch, pos, angle, code, sig["SEQ"], ok))
+        return out
 
     def on_frame(self, msg: can.Message, t_clock: float, t_host: float) -> None:
         try:

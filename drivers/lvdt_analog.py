@@ -10,12 +10,14 @@ filter, its non-linearity at the ends of the range.
 from __future__ import annotations
 
 import can
+import numpy as np
 
 from drivers.base import DriverBase
 from drivers.can_transport import source_time
 from drivers.clock import Clock
 from drivers.conversions import code_to_volts
 from drivers.dbc import load_database
+from drivers.frame_layout import FrameLayout
 from drivers.settings import (
     ADC_BITS,
     CHANNEL,
@@ -30,6 +32,7 @@ from drivers.settings import (
     nonzero,
     validated,
 )
+from drivers.stream import ChannelStream, channel_stream
 from drivers.transport import Transport
 
 LVDT_RANGE_M = 0.0127  # the HCA 500 LVDT: +/-0.5 in
@@ -91,6 +94,24 @@ class LvdtAnalog(DriverBase):
         self._spec = load_database().get_message_by_name("ADC_FRAME")
         self.transport = transport
         transport.subscribe([self._spec.frame_id], self)
+
+    def frame_streams(
+        self, ids: np.ndarray, words: np.ndarray, dlc: np.ndarray
+    ) -> list[ChannelStream] | None:
+        """The channel's samples in a recorded stream (`DriverBase.frame_streams`), converted as
+        `on_frame` converts them."""
+        layout = FrameLayout.of(self._spec)
+        if layout is None:
+            return None
+        pos = np.flatnonzero(ids == self._spec.frame_id)
+        sig = layout.decode(words[pos])
+        code = sig[self.signal]
+        half = 1 << (self.adc_bits - 1)
+        volts = code * (2.0 * self.range_v / (1 << self.adc_bits))
+        value = (volts - self.offset_v) / self.volts_per_m
+        ok = (dlc[pos] >= layout.length) & (sig["FAULT"] == 0)
+        ok &= (code > -half) & (code < half - 1) & (np.abs(value) <= self.range_m)
+        return [channel_stream(self, self.channel, pos, value, code, sig["SEQ"], ok)]
 
     def on_frame(self, msg: can.Message, t_clock: float, t_host: float) -> None:
         try:

@@ -37,10 +37,12 @@ from typing import Any
 import can
 import numpy as np
 
-from drivers.can_transport import deliver, frame_record
-from drivers.clock import Clock
+from drivers.can_transport import MAX_STAMP_AGE, deliver, frame_record
+from drivers.clock import Clock, wall_map
+from drivers.frame_layout import payload_words
 from drivers.stepped import SteppedLoop, stepped_loop
-from drivers.tap import RawRecord, Taps
+from drivers.stream import ChannelStream, evidence, resumes, take
+from drivers.tap import FrameBlock, RawRecord, Taps
 from drivers.transport import Subscribers, TransportHealth
 
 log = logging.getLogger(__name__)
@@ -58,9 +60,19 @@ class Recorded:
     ids: np.ndarray | None = None
     stamps: np.ndarray | None = None
     extended: np.ndarray | None = None
+    payload: np.ndarray | None = None  # frames: (n, 8) bytes, zero past each frame's length
 
     def __len__(self) -> int:
         return len(self.data)
+
+    def frame_payload(self) -> np.ndarray:
+        """The frames' payloads as an (n, 8) uint8 array (zero past each frame's length)."""
+        if self.payload is not None:
+            return self.payload
+        out = np.zeros((len(self.data), 8), dtype=np.uint8)
+        for k, d in enumerate(self.data):
+            out[k, : len(d[:8])] = np.frombuffer(d[:8], dtype=np.uint8)
+        return out
 
 
 class _Player:
@@ -210,13 +222,28 @@ def _nothing() -> None:
 
 
 class ReplayCan(_Player):
-    """A recorded CAN transport played back (see the module's docstring)."""
+    """A recorded CAN transport played back (see the module's docstring).
+
+    Its records go to the drivers a batch (the records of one clock time) at a time through
+    `StreamBatches` (`drivers.stream`) when every driver's state allows it, else frame by frame
+    through `on_frame`: the same readings, counters and health events either way; `batched`
+    counts the frames that went the batch way."""
 
     kind = "can"
+
+    def __init__(self, name: str, recorded: Recorded, clock: Clock) -> None:
+        super().__init__(name, recorded, clock)
+        self._batches: StreamBatches | None = None
+        self.batched = 0
 
     def _hand(self, start: int, stop: int, t_clock: float, t_host: float) -> None:
         r = self.recorded
         assert r.ids is not None and r.stamps is not None and r.extended is not None
+        if self._batches is None or self._batches.version != self.subscribers.version:
+            self._batches = StreamBatches.of(self.name, r, self.subscribers, self.clock)
+        if self._batches.deliver(self.taps, start, stop, t_clock, t_host):
+            self.batched += stop - start
+            return
         batch = [
             can.Message(
                 timestamp=float(r.stamps[k]),
@@ -259,3 +286,123 @@ class ReplaySerial(_Player):
         self.sent.append((t_clock, bytes(data)))
         if self.taps:
             self.taps.emit(RawRecord(self.name, "serial", "tx", 0.0, t_clock, bytes(data)))
+
+
+@dataclasses.dataclass
+class StreamBatches:
+    """A recorded CAN stream laid out for the batch path: each subscriber's channels checked
+    ahead (`DriverBase.frame_streams`), where each batch (the records of one clock time) begins
+    in each channel's samples, and the source time of every record. `active` is False when some
+    subscriber takes frames one by one only, or the clock's stamps are not a fixed map."""
+
+    name: str
+    recorded: Recorded
+    version: int
+    active: bool
+    drivers: list[tuple[Any, list[tuple[ChannelStream, list[int]]], bool]]
+    at: dict[int, int]  # the first record of a batch (or the end) -> its number
+    source: np.ndarray  # each record's source time (its stamp on the clock)
+    lo: list[float]  # per batch: the earliest and the latest source time
+    hi: list[float]
+    stamped: list[bool]  # per batch: every record carries a stamp
+    clock: Clock
+    payload: np.ndarray
+    dlc: np.ndarray
+
+    @staticmethod
+    def of(name: str, r: Recorded, subs: Subscribers, clock: Clock) -> StreamBatches:
+        assert r.ids is not None and r.stamps is not None
+        ids = np.asarray(r.ids, dtype=np.int64)
+        payload = r.frame_payload()
+        dlc = np.array([len(d) for d in r.data], dtype=np.int64)
+        t = np.asarray(r.t_clock)
+        starts = np.flatnonzero(np.diff(t) != 0) + 1 if len(t) else np.zeros(0, dtype=np.int64)
+        bounds = np.concatenate(([0], starts, [len(t)])).astype(np.int64)
+        wm = wall_map(clock)
+        handlers = subs.unique()
+        active = type(wm).__name__ == "FixedWallMap" and all(h in handlers for h in subs.watchers)
+        drivers: list[tuple[Any, list[tuple[ChannelStream, list[int]]], bool]] = []
+        if active and len(t):
+            words = payload_words(payload)
+            for h in handlers:
+                make = getattr(h, "frame_streams", None)
+                streams = make(ids, words, dlc) if callable(make) else None
+                if streams is None:
+                    active = False
+                    break
+                cuts = [(s, np.searchsorted(s.positions, bounds).tolist()) for s in streams]
+                drivers.append((h, cuts, h in subs.watchers))
+        stamps = np.asarray(r.stamps, dtype=np.float64)
+        source = np.asarray(wm.clock_of(stamps), dtype=np.float64)
+        if len(t):
+            lo = np.minimum.reduceat(source, bounds[:-1]).tolist()
+            hi = np.maximum.reduceat(source, bounds[:-1]).tolist()
+            stamped = np.logical_and.reduceat(stamps != 0, bounds[:-1]).tolist()
+        else:
+            lo, hi, stamped = [], [], []
+        return StreamBatches(
+            name,
+            r,
+            subs.version,
+            active,
+            drivers,
+            {int(b): k for k, b in enumerate(bounds.tolist())},
+            source,
+            lo,
+            hi,
+            stamped,
+            clock,
+            payload,
+            dlc.astype(np.uint8),
+        )
+
+    def deliver(self, taps: Taps, start: int, stop: int, t_clock: float, t_host: float) -> bool:
+        """Records [start, stop) (one batch) to every subscriber at once, when each can take
+        them so (`drivers.stream`); False, with nothing done, when one cannot."""
+        if not self.active:
+            return False
+        i0, i1 = self.at.get(start), self.at.get(stop)
+        if i0 is None or i1 is None or i1 != i0 + 1 or not self.stamped[i0]:
+            return False
+        # every stamp believable (`can_transport.source_time`): the same times for all
+        age_lo = self.clock.now() - self.hi[i0]
+        age_hi = self.clock.now() - self.lo[i0]
+        if not (age_lo > -1.0 and age_hi < MAX_STAMP_AGE):
+            return False
+        ev = self.source[start:stop]
+        plans = []
+        for d, cuts, watcher in self.drivers:
+            spans = {}
+            for s, cut in cuts:
+                a, b = cut[i0], cut[i1]
+                if a == b:
+                    continue
+                if not (resumes(d, s, a, b) and d.stream_resumes(s, a)):
+                    return False
+                spans[s.channel] = (s, a, b)
+            after = evidence(d, spans, ev, start) if watcher else None
+            if watcher and after is None:
+                return False
+            plans.append((d, spans, after))
+        r = self.recorded
+        assert r.ids is not None and r.stamps is not None and r.extended is not None
+        if taps:
+            taps.emit_block(
+                FrameBlock(
+                    self.name,
+                    t_host,
+                    t_clock,
+                    r.stamps[start:stop],
+                    r.ids[start:stop],
+                    r.extended[start:stop],
+                    self.dlc[start:stop],
+                    self.payload[start:stop],
+                )
+            )
+        for d, spans, after in plans:
+            for s, a, b in spans.values():
+                take(d, s, a, b, ev[s.positions[a:b] - start], t_clock, t_host)
+                d.stream_taken(s, b - 1)
+            if after is not None:
+                d._first_evidence, d.next_deadline = after
+        return True

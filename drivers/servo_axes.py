@@ -12,12 +12,15 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import can
+import numpy as np
 
 from drivers.base import DriverBase
 from drivers.can_transport import source_time
 from drivers.clock import Clock
 from drivers.dbc import load_database
+from drivers.frame_layout import FrameLayout
 from drivers.settings import RATE, STALE, Setting, integer, validated
+from drivers.stream import ChannelStream, channel_stream
 from drivers.transport import Transport
 
 SETTINGS = {
@@ -80,6 +83,33 @@ class ServoAxes(DriverBase):
         self.targets = [float(t) for t in targets]
         for f in self._flags.values():
             f["in_position"] = False  # until a status frame after this command says so
+
+    def frame_streams(
+        self, ids: np.ndarray, words: np.ndarray, dlc: np.ndarray
+    ) -> list[ChannelStream] | None:
+        """Every axis's status samples in a recorded stream (`DriverBase.frame_streams`), as
+        `on_frame` decodes them; the flags of each frame are kept for `stream_taken`."""
+        out = []
+        for fid, (ch, spec) in self._status.items():
+            layout = FrameLayout.of(spec)
+            if layout is None:
+                return None
+            pos = np.flatnonzero(ids == fid)
+            sig = layout.decode(words[pos])
+            actual = np.asarray(layout.scaled("ACTUAL", sig["ACTUAL"]), dtype=np.float64)
+            raw = np.rint(actual * 1e7).astype(np.int64)
+            ok = (dlc[pos] >= layout.length) & (sig["FAULT"] == 0)
+            flags = {k: sig[k] for k in ("IN_POSITION", "ENABLED", "CMD_SEQ")}
+            out.append(channel_stream(self, ch, pos, actual, raw, sig["SEQ"], ok, flags))
+        return out
+
+    def stream_taken(self, s: ChannelStream, k: int) -> None:
+        self._flags[s.channel].update(
+            in_position=bool(s.extra["IN_POSITION"][k]),
+            fault=False,
+            enabled=bool(s.extra["ENABLED"][k]),
+            cmd_seq=int(s.extra["CMD_SEQ"][k]),
+        )
 
     def on_frame(self, msg: can.Message, t_clock: float, t_host: float) -> None:
         ch, spec = self._status[msg.arbitration_id]

@@ -1,6 +1,9 @@
 """Taps: every transport hands its raw traffic (CAN frames, serial bytes) with host timestamps to
 listeners, so that a recorder can log it and a replay back-end can feed it back later.
 
+A transport that hands over many frames at once (a replay) may tap them as one `FrameBlock`:
+a listener added with `blocks=True` gets the block, any other gets its records one by one.
+
 A listener that raises is removed and the failure is logged at ERROR: it never stops a transport
 silently, and never silently keeps failing.
 """
@@ -10,7 +13,9 @@ from __future__ import annotations
 import dataclasses
 import logging
 from collections.abc import Callable
-from typing import Literal
+from typing import Any, Literal
+
+import numpy as np
 
 log = logging.getLogger(__name__)
 
@@ -30,7 +35,45 @@ class RawRecord:
     extended: bool = False  # a frame with a 29-bit id
 
 
-TapListener = Callable[[RawRecord], None]
+@dataclasses.dataclass(frozen=True)
+class FrameBlock:
+    """Received CAN frames of one transport as columns: one clock and one wall time for all
+    (they were received together), and per frame its stamp, id, extended flag, length and
+    payload ((n, 8) bytes, zero past the length)."""
+
+    transport: str
+    t_host: float
+    t_clock: float
+    stamps: np.ndarray
+    ids: np.ndarray
+    extended: np.ndarray
+    dlc: np.ndarray
+    payload: np.ndarray
+    kind: Literal["can"] = "can"
+    direction: Literal["rx"] = "rx"
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def records(self) -> list[RawRecord]:
+        """The block as raw records, one a frame."""
+        return [
+            RawRecord(
+                self.transport,
+                "can",
+                "rx",
+                self.t_host,
+                self.t_clock,
+                bytes(self.payload[k, : int(self.dlc[k])]),
+                int(self.ids[k]),
+                stamp=float(self.stamps[k]),
+                extended=bool(self.extended[k]),
+            )
+            for k in range(len(self.ids))
+        ]
+
+
+TapListener = Callable[[Any], None]
 
 
 class Taps:
@@ -39,13 +82,19 @@ class Taps:
     def __init__(self, transport: str) -> None:
         self.transport = transport
         self._listeners: list[TapListener] = []
+        self._blocks: list[TapListener] = []  # the listeners that take a FrameBlock whole
 
-    def add(self, listener: TapListener) -> None:
+    def add(self, listener: TapListener, *, blocks: bool = False) -> None:
+        """A listener of every record; `blocks`: it takes a `FrameBlock` whole too."""
         self._listeners.append(listener)
+        if blocks:
+            self._blocks.append(listener)
 
     def remove(self, listener: TapListener) -> None:
         if listener in self._listeners:
             self._listeners.remove(listener)
+        if listener in self._blocks:
+            self._blocks.remove(listener)
 
     def __bool__(self) -> bool:
         return bool(self._listeners)
@@ -58,4 +107,23 @@ class Taps:
                 log.exception(
                     "tap listener %r of %s failed and was removed", listener, self.transport
                 )
-                self._listeners.remove(listener)
+                self.remove(listener)
+
+    def emit_block(self, block: FrameBlock) -> None:
+        """A block of received frames: whole to the listeners that take blocks, record by record
+        to the others."""
+        records: list[RawRecord] | None = None
+        for listener in list(self._listeners):
+            try:
+                if listener in self._blocks:
+                    listener(block)
+                else:
+                    if records is None:
+                        records = block.records()
+                    for r in records:
+                        listener(r)
+            except Exception:
+                log.exception(
+                    "tap listener %r of %s failed and was removed", listener, self.transport
+                )
+                self.remove(listener)

@@ -66,8 +66,10 @@ class Subscribers:
         self.by_id: dict[int, list[Any]] = {}
         self.all: list[Any] = []
         self.watchers: list[Any] = []
+        self.version = 0  # counts the changes (a transport that lays out its handlers redoes it)
 
     def add(self, ids: Iterable[int] | None, handler: Any) -> None:
+        self.version += 1
         if callable(getattr(handler, "evidence", None)) and handler not in self.watchers:
             self.watchers.append(handler)
         if ids is None:
