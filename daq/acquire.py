@@ -47,7 +47,7 @@ class ChannelWindow:
 
     def __init__(self, keep_s: float) -> None:
         self.keep_s = keep_s
-        # a Reading, or a ReadingBlock with its earliest and latest source times
+        # a Reading, or a ReadingBlock with bounds of its source times (earliest, latest)
         self.buf: collections.deque[Reading | tuple[ReadingBlock, float, float]] = (
             collections.deque()
         )
@@ -59,7 +59,8 @@ class ChannelWindow:
     def add_block(self, b: ReadingBlock) -> None:
         if not len(b):
             return
-        self.buf.append((b, float(b.t_source.min()), float(b.t_source.max())))
+        lo, hi = b.bounds or (float(b.t_source.min()), float(b.t_source.max()))
+        self.buf.append((b, lo, hi))
         self._prune(float(b.t_source[-1]))
 
     def _prune(self, t: float) -> None:

@@ -570,12 +570,86 @@ class DriverBase:
                 self._declare_stale(ch, ev)
 
     async def _watch(self) -> None:
-        """Run `_check_stale` every `check_interval`, on a fixed schedule of clock time."""
+        """Run `_check_stale` every `check_interval`, on a fixed schedule of clock time; on a
+        stepped clock, over a replayed transport that hears no gaps, the checks that cannot
+        find a silence are passed over (`_skip`)."""
         due = self.clock.now() + self.check_interval
+        skipping = (
+            getattr(self.clock, "stepped", False)
+            and getattr(getattr(self, "transport", None), "heard_gaps", True) is False
+        )
         while True:
-            await self.clock.sleep(due - self.clock.now())
+            skip = self._skip(due) if skipping else None
+            if skip is None:
+                await self.clock.sleep(due - self.clock.now())
+            else:
+                due, at = skip
+                await _sleep_until(at)
             now = self.clock.now()
             self._check_stale(now, max(0.0, now - due))
             due += self.check_interval
             if due <= now:  # a stall: the checks that were due are gone, count from here
                 due = now + self.check_interval
+
+    def _skip(self, due: float) -> tuple[float, float] | None:
+        """On a stepped clock, over a transport that says nothing of what it heard (a replay of
+        a run recorded in real time): the last of the checks from `due` on that cannot find a
+        silence, as (its due time, the loop time it runs at) - the ones before it are passed
+        over, it runs (finding nothing), and the one after it runs as usual; None when there is
+        none to pass over. A check cannot find one when no watched channel has been silent for
+        more than the limit by its time, as far as the transport heard: such a transport hears
+        only what it delivers (`heard` is its last delivery), so a silence is measured up to the
+        check's time or that delivery, and what arrives meanwhile only shortens silences (a
+        channel watched again has just delivered); with no channel watched, at most as many
+        checks as fit in the limit are passed over. The loop's time is followed step by step as
+        `SteppedClock.sleep` and `asyncio.sleep` move it, so that every check runs at the time
+        and with the lateness it would have had."""
+        clock: Any = self.clock
+        loop, t0 = clock.loop, clock._t0
+        last_rx = self._transport_time("last_rx")
+        heard = self._transport_time("heard")
+        heard_until = heard if heard is not None else math.inf
+        quiet_since = max(last_rx if last_rx is not None else -math.inf, self._count_from)
+        since = min(
+            (
+                max(h.last_clock if h.last_clock is not None else -math.inf, quiet_since)
+                for _, h in self._watched()
+            ),
+            default=math.inf,
+        )
+        most = max(1, int(self.stale_limit / self.check_interval))
+        passed: tuple[float, float] | None = None
+        at = loop.time()
+        for k in range(1000):
+            dt = due - (at - t0)
+            if dt <= 0:
+                return passed
+            at = at + max(dt, math.ulp(at))
+            now = at - t0
+            late = max(0.0, now - due)
+            until = min(heard_until, now - late)
+            if late > self.stale_limit / 2 or until - since > self.stale_limit:
+                return passed
+            if not math.isfinite(since) and k >= most:
+                return passed
+            passed = (due, at)
+            if due + self.check_interval <= now:
+                return passed
+            due += self.check_interval
+        return passed
+
+
+async def _sleep_until(at: float) -> None:
+    """Sleep until the running loop's time is `at` (as `asyncio.sleep` does until its own)."""
+    loop = asyncio.get_running_loop()
+    future = loop.create_future()
+    handle = loop.call_at(at, _wake, future)
+    try:
+        await future
+    finally:
+        handle.cancel()
+
+
+def _wake(future: asyncio.Future[None]) -> None:
+    if not future.done():
+        future.set_result(None)

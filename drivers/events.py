@@ -146,6 +146,8 @@ class ReadingBlock:
     t_host: float
     t_source: np.ndarray  # float64
     unit: str = ""
+    bounds: tuple[float, float] | None = None  # no later than the earliest t_source, no earlier
+    # than the latest (None: not known)
 
     def __len__(self) -> int:
         return len(self.values)

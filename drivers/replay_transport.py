@@ -299,7 +299,9 @@ class StreamBatches:
     recorded: Recorded
     version: int
     active: bool
-    drivers: list[tuple[Any, list[tuple[ChannelStream, list[int]]], bool]]
+    # each subscriber, its channels (with where each batch begins in their samples, and each
+    # sample's source time), whether it watches for silence
+    drivers: list[tuple[Any, list[tuple[ChannelStream, list[int], np.ndarray]], bool]]
     at: dict[int, int]  # the first record of a batch (or the end) -> its number
     source: np.ndarray  # each record's source time (its stamp on the clock)
     lo: list[float]  # per batch: the earliest and the latest source time
@@ -321,7 +323,9 @@ class StreamBatches:
         wm = wall_map(clock)
         handlers = subs.unique()
         active = type(wm).__name__ == "FixedWallMap" and all(h in handlers for h in subs.watchers)
-        drivers: list[tuple[Any, list[tuple[ChannelStream, list[int]]], bool]] = []
+        drivers: list[tuple[Any, list[tuple[ChannelStream, list[int], np.ndarray]], bool]] = []
+        stamps = np.asarray(r.stamps, dtype=np.float64)
+        source = np.asarray(wm.clock_of(stamps), dtype=np.float64)
         if active and len(t):
             words = payload_words(payload)
             for h in handlers:
@@ -330,10 +334,11 @@ class StreamBatches:
                 if streams is None:
                     active = False
                     break
-                cuts = [(s, np.searchsorted(s.positions, bounds).tolist()) for s in streams]
+                cuts = [
+                    (s, np.searchsorted(s.positions, bounds).tolist(), source[s.positions])
+                    for s in streams
+                ]
                 drivers.append((h, cuts, h in subs.watchers))
-        stamps = np.asarray(r.stamps, dtype=np.float64)
-        source = np.asarray(wm.clock_of(stamps), dtype=np.float64)
         if len(t):
             lo = np.minimum.reduceat(source, bounds[:-1]).tolist()
             hi = np.maximum.reduceat(source, bounds[:-1]).tolist()
@@ -370,20 +375,25 @@ class StreamBatches:
         if not (age_lo > -1.0 and age_hi < MAX_STAMP_AGE):
             return False
         ev = self.source[start:stop]
+        latest = self.hi[i0]
         plans = []
         for d, cuts, watcher in self.drivers:
             spans = {}
-            for s, cut in cuts:
+            sources = []
+            for s, cut, src in cuts:
                 a, b = cut[i0], cut[i1]
                 if a == b:
                     continue
                 if not (resumes(d, s, a, b) and d.stream_resumes(s, a)):
                     return False
                 spans[s.channel] = (s, a, b)
-            after = evidence(d, spans, ev, start) if watcher else None
-            if watcher and after is None:
-                return False
-            plans.append((d, spans, after))
+                sources.append(src[a:b])
+            after = None
+            if watcher and latest > d.next_deadline:  # (else no frame is evidence to it)
+                after = evidence(d, spans, ev, start)
+                if after is None:
+                    return False
+            plans.append((d, spans, sources, after))
         r = self.recorded
         assert r.ids is not None and r.stamps is not None and r.extended is not None
         if taps:
@@ -399,9 +409,10 @@ class StreamBatches:
                     self.payload[start:stop],
                 )
             )
-        for d, spans, after in plans:
-            for s, a, b in spans.values():
-                take(d, s, a, b, ev[s.positions[a:b] - start], t_clock, t_host)
+        bounds = (self.lo[i0], latest)
+        for d, spans, sources, after in plans:
+            for (s, a, b), t_src in zip(spans.values(), sources, strict=True):
+                take(d, s, a, b, t_src, t_clock, t_host, bounds)
                 d.stream_taken(s, b - 1)
             if after is not None:
                 d._first_evidence, d.next_deadline = after

@@ -42,6 +42,19 @@ class ChannelStream:
     same_raw: np.ndarray  # int64: identical raw values in a row before each sample
     dirty: np.ndarray  # int64, n + 1: how many of the first k samples are not clean
     extra: Mapping[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    # the same as lists, for scalar look-ups
+    values_: list[float] = dataclasses.field(default_factory=list)
+    raws_: list[int] = dataclasses.field(default_factory=list)
+    seqs_: list[int] | None = None
+    same_raw_: list[int] = dataclasses.field(default_factory=list)
+    dirty_: list[int] = dataclasses.field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "values_", self.values.tolist())
+        object.__setattr__(self, "raws_", self.raws.tolist())
+        object.__setattr__(self, "seqs_", None if self.seqs is None else self.seqs.tolist())
+        object.__setattr__(self, "same_raw_", self.same_raw.tolist())
+        object.__setattr__(self, "dirty_", self.dirty.tolist())
 
 
 def channel_stream(
@@ -82,7 +95,7 @@ def channel_stream(
 def resumes(driver: Any, s: ChannelStream, a: int, b: int) -> bool:
     """Whether samples [a, b) of `s` can be taken whole: the driver's state of the channel is
     the one the stream assumes before sample a, and every one of them is clean."""
-    if s.dirty[b] != s.dirty[a]:
+    if s.dirty_[b] != s.dirty_[a]:
         return False
     h = driver._health[s.channel]
     if h.status not in ("ok", "starting") or h.suspect:
@@ -90,11 +103,11 @@ def resumes(driver: Any, s: ChannelStream, a: int, b: int) -> bool:
     if a == 0:
         return h.last_raw is None and h.last_good is None and h.last_seq is None
     k = a - 1
-    if s.seqs is not None and driver.seq_bits and h.last_seq != int(s.seqs[k]):
+    if s.seqs_ is not None and driver.seq_bits and h.last_seq != s.seqs_[k]:
         return False
-    if h.last_raw != int(s.raws[k]) or h.same_raw != int(s.same_raw[k]):
+    if h.last_raw != s.raws_[k] or h.same_raw != s.same_raw_[k]:
         return False
-    return driver.max_step is None or h.last_good == float(s.values[k])
+    return driver.max_step is None or h.last_good == s.values_[k]
 
 
 def take(
@@ -105,10 +118,11 @@ def take(
     t_source: np.ndarray,
     t_clock: float,
     t_host: float,
+    bounds: tuple[float, float] | None = None,
 ) -> None:
     """Samples [a, b) of `s`, which `resumes` allowed, into the driver: its counters and state
     as `_sample` leaves them, and its readings published as one block (`t_source`: the source
-    time of each)."""
+    time of each; `bounds`, when given, a time no later than any of them and one no earlier)."""
     n = b - a
     if n <= 0:
         return
@@ -119,7 +133,7 @@ def take(
         h.first_source = h.window_start = float(t_src[0])
     ws, wn = h.window_start, h.window_samples
     assert ws is not None
-    i = 0
+    i = 0 if bounds is None or bounds[1] - ws >= 1.0 else n
     while i < n:
         over = t_src[i:] - ws >= 1.0
         if not over.any():
@@ -132,31 +146,32 @@ def take(
         i = j + 1
     h.window_start, h.window_samples = ws, wn
     h.samples = samples0 + n
-    h.last_clock, h.last_source = t_clock, float(t_src[-1])
+    last_source = float(t_src[-1])
+    h.last_clock, h.last_source = t_clock, last_source
     h.status = "ok"
     k = b - 1
-    if s.seqs is not None and driver.seq_bits:
-        h.last_seq = int(s.seqs[k])
-    h.same_raw, h.last_raw = int(s.same_raw[k]), int(s.raws[k])
+    if s.seqs_ is not None and driver.seq_bits:
+        h.last_seq = s.seqs_[k]
+    raw = s.raws_[k]
+    h.same_raw, h.last_raw = s.same_raw_[k], raw
     if driver.max_step is not None and (a > 0 or n >= 2):
         h.consistent = 0
-    last = float(s.values[k])
+    last = s.values_[k]
     h.last_value = h.last_good = last
     h.valid_samples += n
     block = ReadingBlock(
-        driver.name, s.channel, s.values[a:b], s.raws[a:b], t_clock, t_host, t_src, driver.unit
-    )
-    latest = Reading(
         driver.name,
         s.channel,
-        last,
-        int(s.raws[k]),
+        s.values[a:b],
+        s.raws[a:b],
         t_clock,
         t_host,
-        True,
-        "ok",
-        float(t_src[-1]),
+        t_src,
         driver.unit,
+        bounds,
+    )
+    latest = Reading(
+        driver.name, s.channel, last, raw, t_clock, t_host, True, "ok", last_source, driver.unit
     )
     driver._publish_block(block, latest)
 

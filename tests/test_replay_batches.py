@@ -13,6 +13,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from drivers.base import DriverBase
 from drivers.counter_board import rotary_encoder, slider_encoders
 from drivers.dbc import load_database
 from drivers.frame_layout import FrameLayout, payload_words
@@ -39,10 +40,10 @@ def test_the_layout_decodes_every_message_as_cantools() -> None:
                 assert layout.scaled(name, raw[name][k : k + 1])[0] == value, (m.name, name)
 
 
-def _stream(seed: int, trouble: float, seconds: float = 0.8) -> Recorded:
+def _stream(seed: int, trouble: float, seconds: float = 0.8, start: float = 0.0) -> Recorded:
     """A recorded CAN stream of the rig's boards at 1 kHz (servo status at 100 Hz), received in
     batches of 1 to 8 ms, with trouble of every kind at random places (`trouble` scales how
-    often)."""
+    often); the first frame at clock time `start`."""
     rng = np.random.default_rng(seed)
     db = load_database()
     msgs = {m.name: m for m in db.messages}
@@ -55,7 +56,7 @@ def _stream(seed: int, trouble: float, seconds: float = 0.8) -> Recorded:
     silent: dict[str, float] = {}
     ticks = int(seconds * 1000)
     for k in range(ticks):
-        t = k * 1e-3
+        t = start + k * 1e-3
         if rng.random() < 0.01 * trouble:  # a channel falls silent for a while
             silent[str(rng.choice([*count, "ADC_FRAME"]))] = t + float(rng.uniform(0.002, 0.03))
         for name in [*count, "ADC_FRAME"] + [f"SERVO_STATUS{i}" for i in range(1, 7)] * (
@@ -119,14 +120,15 @@ def _stream(seed: int, trouble: float, seconds: float = 0.8) -> Recorded:
     )
 
 
-def _replay(recorded: Recorded, batches: bool) -> dict:
-    """Everything the drivers did with the stream, on a stepped loop."""
+def _replay(recorded: Recorded, batches: bool, heard_gaps: bool = True, skip: bool = True) -> dict:
+    """Everything the drivers did with the stream, on a stepped loop (`skip`: the watchdogs pass
+    over the checks that cannot find a silence, where they do)."""
     out: dict = {}
 
     async def main() -> None:
         clock = SteppedClock(wall=(OFFSET, 1.0))
         bus = ReplayCan("can", recorded, clock)
-        bus.heard_gaps = True
+        bus.heard_gaps = heard_gaps
         drivers = [
             slider_encoders("enc", bus, clock),
             rotary_encoder("rot", bus, clock),
@@ -169,17 +171,26 @@ def _replay(recorded: Recorded, batches: bool) -> dict:
         assert expanded == raw
         out["raw"] = raw
         out["batched"] = bus.batched
+        out["checks"] = checks[0]
 
-    with asyncio.Runner(loop_factory=SteppedLoop) as runner:
-        if batches:
+    mp = pytest.MonkeyPatch()
+    checks = [0]
+    check = DriverBase._check_stale
+
+    def counted(self: DriverBase, now: float, late: float) -> None:
+        checks[0] += 1
+        check(self, now, late)
+
+    mp.setattr(DriverBase, "_check_stale", counted)
+    if not batches:
+        mp.setattr(StreamBatches, "deliver", lambda self, *a: False)
+    if not skip:
+        mp.setattr(DriverBase, "_skip", lambda self, due: None)
+    try:
+        with asyncio.Runner(loop_factory=SteppedLoop) as runner:
             runner.run(main())
-        else:
-            mp = pytest.MonkeyPatch()
-            mp.setattr(StreamBatches, "deliver", lambda self, *a: False)
-            try:
-                runner.run(main())
-            finally:
-                mp.undo()
+    finally:
+        mp.undo()
     return out
 
 
@@ -196,4 +207,17 @@ def test_batches_give_what_frame_by_frame_gives(seed: int, trouble: float, batch
         assert {"SequenceGap", "DuplicateFrame", "DeviceFault", "Stale", "ParseError"} <= kinds
         assert {"StuckValue", "NoiseBurst", "Recovered"} <= kinds
     for name in slow:
-        assert fast[name] == slow[name] or name == "batched", name
+        assert fast[name] == slow[name] or name in ("batched", "checks"), name
+
+
+def test_watchdogs_that_pass_over_checks_find_the_same_silences() -> None:
+    # a replay of a run recorded in real time: its gaps were not heard, the watchdogs measure
+    # silences up to their own checks and pass over the checks that cannot find one
+    recorded = _stream(4, 0.3, start=0.02)  # silent for 20 ms first: the watchdogs see it
+    fast = _replay(recorded, True, heard_gaps=False)
+    slow = _replay(recorded, False, heard_gaps=False, skip=False)
+    stale = [e for d in slow.values() if isinstance(d, dict) for e in d["events"]]
+    assert sum(type(e).__name__ == "Stale" and e.t_source is None for e in stale) >= 10
+    assert fast["checks"] < slow["checks"] / 5  # most checks passed over
+    for name in slow:
+        assert fast[name] == slow[name] or name in ("batched", "checks"), name
