@@ -51,17 +51,43 @@ class ChannelWindow:
         self.buf: collections.deque[Reading | tuple[ReadingBlock, float, float]] = (
             collections.deque()
         )
+        # whether each item's times lie at or after every earlier item's (then the readings
+        # since a time are found from the end)
+        self.ordered = True
+        self._latest = -math.inf
 
     def add(self, r: Reading) -> None:
         self.buf.append(r)
-        self._prune(reading_time(r))
+        t = reading_time(r)
+        self._order(t, t)
+        self._prune(t)
 
     def add_block(self, b: ReadingBlock) -> None:
         if not len(b):
             return
         lo, hi = b.bounds or (float(b.t_source.min()), float(b.t_source.max()))
         self.buf.append((b, lo, hi))
+        self._order(lo, hi)
         self._prune(float(b.t_source[-1]))
+
+    def _order(self, lo: float, hi: float) -> None:
+        if not lo >= self._latest:
+            self.ordered = False
+        self._latest = max(self._latest, hi)
+
+    def _recent(self, t0: float) -> list[Reading | tuple[ReadingBlock, float, float]]:
+        """The items that may hold readings since `t0`, in order (every item when they are not
+        ordered in time)."""
+        if not self.ordered:
+            return list(self.buf)
+        out = []
+        for item in reversed(self.buf):
+            hi = item[2] if isinstance(item, tuple) else reading_time(item)
+            if hi < t0:
+                break
+            out.append(item)
+        out.reverse()
+        return out
 
     def _prune(self, t: float) -> None:
         while self.buf:
@@ -73,7 +99,7 @@ class ChannelWindow:
 
     def since(self, t0: float) -> list[Reading]:
         out: list[Reading] = []
-        for item in self.buf:
+        for item in self._recent(t0):
             if isinstance(item, tuple):
                 if item[2] >= t0:
                     out += [r for r in item[0].readings() if reading_time(r) >= t0]
@@ -95,7 +121,7 @@ class ChannelWindow:
                 ok.append(np.array([r.valid for r in singles], dtype=bool))
                 singles.clear()
 
-        for item in self.buf:
+        for item in self._recent(t0):
             if isinstance(item, tuple):
                 b, lo, hi = item
                 if hi < t0:

@@ -284,18 +284,14 @@ class CampaignRuntime:
             if table not in self.rec.tables:
                 continue
             if isinstance(r, FrameBlock):
-                self.rec.add_block(
-                    table,
-                    {
-                        "t_clock": r.t_clock,
-                        "t_host": r.t_host,
-                        "stamp": r.stamps,
-                        "id": r.ids,
-                        "flags": r.extended.astype(np.uint8),
-                        "dlc": r.dlc,
-                        "data": r.payload,
-                    },
-                )
+                blocks = [r]  # with the blocks of the same transport that follow it
+                while (
+                    self._raw
+                    and isinstance(self._raw[0], FrameBlock)
+                    and self._raw[0].transport == r.transport
+                ):
+                    blocks.append(self._raw.popleft())  # type: ignore[arg-type]
+                self.rec.add_block(table, _frame_columns(blocks))
             elif r.kind == "can":
                 data = np.zeros(8, dtype=np.uint8)
                 data[: len(r.data)] = np.frombuffer(r.data[:8], dtype=np.uint8)
@@ -709,6 +705,25 @@ class CampaignRuntime:
                 f"after the last posture: {detail}; the fault policy aborts the campaign "
                 "(data kept: resume with daq run --resume)"
             )
+
+
+def _frame_columns(blocks: Sequence[FrameBlock]) -> dict[str, np.ndarray]:
+    """The rows of `/raw/can/<transport>` of received blocks of frames, in order."""
+    sizes = [len(b) for b in blocks]
+
+    def each(name: str) -> np.ndarray:
+        parts = [getattr(b, name) for b in blocks]
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+    return {
+        "t_clock": np.repeat([b.t_clock for b in blocks], sizes),
+        "t_host": np.repeat([b.t_host for b in blocks], sizes),
+        "stamp": each("stamps"),
+        "id": each("ids"),
+        "flags": each("extended").astype(np.uint8),
+        "dlc": each("dlc"),
+        "data": each("payload"),
+    }
 
 
 def _subscribe(driver: Any) -> asyncio.Queue[Any]:

@@ -203,7 +203,7 @@ class DriverBase:
         self.stale_limit = self.stale_periods * self.period
         self.check_interval = max(self.period, self.stale_limit / 10.0)
         self._health = {ch: ChannelHealth() for ch in channels}
-        self._latest: dict[str, Reading] = {}
+        self._latest: dict[str, Reading | ReadingBlock] = {}  # a block: its last reading
         self._readers: list[asyncio.Queue[Any]] = []
         self._block_readers: set[int] = set()  # the queues that take a ReadingBlock whole
         self._listeners: list[asyncio.Queue[HealthEvent]] = []
@@ -235,6 +235,8 @@ class DriverBase:
         r = self._latest.get(channel)
         if r is None:
             return None
+        if isinstance(r, ReadingBlock):
+            r = self._latest[channel] = r.last()
         h = self._health[channel]
         if r.valid and h.status in ("stale", "disconnected"):
             return dataclasses.replace(r, valid=False, status=h.status)
@@ -306,10 +308,10 @@ class DriverBase:
                 self._health[r.channel].dropped_readings += 1
                 self._refused(q, "readings")
 
-    def _publish_block(self, block: ReadingBlock, latest: Reading) -> None:
+    def _publish_block(self, block: ReadingBlock) -> None:
         """Publish valid readings of one channel taken together (`drivers.stream`): whole to the
-        queues that take blocks, one by one to the others; `latest` is the last of them."""
-        self._latest[block.channel] = latest
+        queues that take blocks, one by one to the others."""
+        self._latest[block.channel] = block
         readings: list[Reading] | None = None
         for q in self._readers:
             if id(q) in self._block_readers:

@@ -132,7 +132,7 @@ class Recovered(HealthEvent):
     previous: str = ""
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(slots=True)
 class ReadingBlock:
     """Many valid readings of one channel at once (status ok), received together: one clock and
     wall time for all, and per reading its value, raw value and source time. `readings()` gives
@@ -151,6 +151,21 @@ class ReadingBlock:
 
     def __len__(self) -> int:
         return len(self.values)
+
+    def last(self) -> Reading:
+        """The last reading of the block."""
+        return Reading(
+            self.driver,
+            self.channel,
+            float(self.values[-1]),
+            int(self.raws[-1]),
+            self.t_clock,
+            self.t_host,
+            True,
+            "ok",
+            float(self.t_source[-1]),
+            self.unit,
+        )
 
     def readings(self) -> list[Reading]:
         return [

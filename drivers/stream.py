@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from drivers.events import Reading, ReadingBlock
+from drivers.events import ReadingBlock
 
 
 @dataclasses.dataclass(frozen=True)
@@ -170,10 +170,7 @@ def take(
         driver.unit,
         bounds,
     )
-    latest = Reading(
-        driver.name, s.channel, last, raw, t_clock, t_host, True, "ok", last_source, driver.unit
-    )
-    driver._publish_block(block, latest)
+    driver._publish_block(block)
 
 
 def evidence(

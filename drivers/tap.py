@@ -35,7 +35,7 @@ class RawRecord:
     extended: bool = False  # a frame with a 29-bit id
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(slots=True)
 class FrameBlock:
     """Received CAN frames of one transport as columns: one clock and one wall time for all
     (they were received together), and per frame its stamp, id, extended flag, length and
