@@ -50,7 +50,7 @@ from drivers.base import Driver
 from drivers.can_transport import CanTransport
 from drivers.clock import Clock, ScaledClock
 from drivers.connect import ConnectError
-from drivers.registry import check_settings, factory
+from drivers.registry import available, check_settings, factory
 from drivers.serial_transport import SerialTransport
 from drivers.settings import SettingsError
 from drivers.stepped import SteppedClock, SteppedLoop
@@ -332,9 +332,10 @@ async def connect(
     file and the key.
     """
     spec = rig.spec
+    eps = available()  # the installed drivers, looked up once
     for name, dev in spec.devices.items():
         try:
-            check_settings(dev.driver, dev.settings)
+            check_settings(dev.driver, dev.settings, eps)
         except SettingsError as exc:
             key = f"devices.{name}.settings.{exc.key}"
             raise InputError(str(rig.path), key, exc.problem) from None
@@ -366,7 +367,7 @@ async def connect(
                 ) from None
             conn.transports[name] = tr
         for name, dev in spec.devices.items():
-            make = factory(dev.driver)
+            make = factory(dev.driver, eps)
             try:
                 driver = make(name, conn.transports[dev.transport], clock, **dev.settings)
             except SettingsError as exc:

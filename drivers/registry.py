@@ -34,9 +34,10 @@ def available() -> dict[str, Any]:
     return {ep.name: ep for ep in entry_points(group=GROUP)}
 
 
-def factory(name: str) -> Callable[..., Any]:
-    """The factory of a driver; raises KeyError with the known names when there is none."""
-    eps = available()
+def factory(name: str, eps: Mapping[str, Any] | None = None) -> Callable[..., Any]:
+    """The factory of a driver (among `eps`, the entry points `available` gives: looked up when
+    not given); raises KeyError with the known names when there is none."""
+    eps = available() if eps is None else eps
     if name not in eps:
         known = ", ".join(sorted(eps)) or "none installed"
         raise KeyError(f"unknown driver {name!r} (known: {known})")
@@ -50,9 +51,9 @@ def transport_kind(name: str) -> str:
     return str(getattr(factory(name), "transport_kind", "can"))
 
 
-def schema(driver: str) -> Mapping[str, Setting] | None:
+def schema(driver: str, eps: Mapping[str, Any] | None = None) -> Mapping[str, Setting] | None:
     """The settings schema of a driver (None when its factory declares none)."""
-    make = factory(driver)
+    make = factory(driver, eps)
     found = getattr(make, "settings_schema", None)
     if found is None and inspect.isclass(make):
         found = getattr(make.__init__, "settings_schema", None)
@@ -67,8 +68,11 @@ def _keyword_names(make: Callable[..., Any]) -> set[str] | None:
     return {p.name for p in params if p.kind is p.KEYWORD_ONLY}
 
 
-def check_settings(driver: str, settings: Mapping[str, Any]) -> None:
-    """Check a device's settings for the named driver without building it.
+def check_settings(
+    driver: str, settings: Mapping[str, Any], eps: Mapping[str, Any] | None = None
+) -> None:
+    """Check a device's settings for the named driver without building it (`eps`: as for
+    `factory`).
 
     Raises SettingsError (a ValueError; `.key`, `.problem`, and `str()` = "KEY: what is wrong,
     expected what") for an unknown key, a value of the wrong type, or a number out of range;
@@ -80,11 +84,11 @@ def check_settings(driver: str, settings: Mapping[str, Any]) -> None:
     for key in settings:
         if not isinstance(key, str):
             raise SettingsError(str(key), "a setting's name must be a string")
-    found = schema(driver)
+    found = schema(driver, eps)
     if found is not None:
         check_values(found, settings)
         return
-    make = factory(driver)
+    make = factory(driver, eps)
     own = getattr(make, "check_settings", None)
     if callable(own):
         own(settings)
