@@ -13,7 +13,6 @@ import collections
 import dataclasses
 import math
 from collections.abc import Iterable, Mapping
-from typing import Any
 
 import numpy as np
 
@@ -109,16 +108,16 @@ class ChannelWindow:
 
     def columns(self, t0: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Times, values and validity of the readings since `t0` (as `since`), as arrays."""
-        ts: list[Any] = []
-        vs: list[Any] = []
-        ok: list[Any] = []
+        ts: list[np.ndarray] = []
+        vs: list[np.ndarray] = []
+        oks: list[np.ndarray | None] = []  # None: every reading of the part is valid
         singles: list[Reading] = []
 
         def flush() -> None:
             if singles:
                 ts.append(np.array([reading_time(r) for r in singles], dtype=float))
                 vs.append(np.array([r.value for r in singles], dtype=float))
-                ok.append(np.array([r.valid for r in singles], dtype=bool))
+                oks.append(np.array([r.valid for r in singles], dtype=bool))
                 singles.clear()
 
         for item in self._recent(t0):
@@ -134,15 +133,20 @@ class ChannelWindow:
                     m = b.t_source >= t0
                     ts.append(b.t_source[m])
                     vs.append(b.values[m])
-                ok.append(np.ones(len(ts[-1]), dtype=bool))
+                oks.append(None)
             elif reading_time(item) >= t0:
                 singles.append(item)
         flush()
         if not ts:
             return np.zeros(0), np.zeros(0), np.zeros(0, dtype=bool)
-        if len(ts) == 1:
-            return ts[0], vs[0], ok[0]
-        return np.concatenate(ts), np.concatenate(vs), np.concatenate(ok)
+        t = ts[0] if len(ts) == 1 else np.concatenate(ts)
+        v = vs[0] if len(vs) == 1 else np.concatenate(vs)
+        if all(ok is None for ok in oks):
+            return t, v, np.ones(len(t), dtype=bool)
+        parts = [
+            np.ones(len(x), dtype=bool) if ok is None else ok for x, ok in zip(ts, oks, strict=True)
+        ]
+        return t, v, np.concatenate(parts)
 
     def stats(self, t0: float, t1: float) -> ChannelStats:
         """`window_stats` of the readings taken in [t0, t1]."""

@@ -203,6 +203,7 @@ class CampaignRuntime:
         self.events: list[HealthEvent] = []
         self._raw: collections.deque[RawRecord | FrameBlock] = collections.deque()
         self._tasks: list[asyncio.Task[None]] = []
+        self._queues: list[tuple[str, asyncio.Queue[Reading | ReadingBlock]]] = []
         self._posture = -1
         # the first `keep_rows` posture rows recorded by this runtime (an adaptive campaign's first
         # stage, for its intermediate identification; none by default: a long run stays flat)
@@ -216,8 +217,7 @@ class CampaignRuntime:
             # deque.append is safe from a reader thread; a replay taps blocks of frames whole
             t.taps.add(self._raw.append, blocks=True)
         for dev, driver in self.conn.drivers.items():
-            q = _subscribe(driver)
-            self._tasks.append(asyncio.create_task(self._readings(dev, q)))
+            self._queues.append((dev, _subscribe(driver)))
             self._tasks.append(asyncio.create_task(self._events(driver.events())))
         self._tasks.append(asyncio.create_task(self._drain_raw()))
         self.event("start", "runtime", "")
@@ -232,16 +232,20 @@ class CampaignRuntime:
                 await task
         self._drain_once()
 
-    async def _readings(self, dev: str, q: asyncio.Queue[Reading | ReadingBlock]) -> None:
-        while True:
-            r = await q.get()
-            name = self._by_source.get((dev, r.channel))
-            if name is None:
-                continue
-            if isinstance(r, ReadingBlock):
-                self.windows[name].add_block(r)
-            else:
-                self.windows[name].add(r)
+    def _take_readings(self) -> None:
+        """The drivers' readings so far into the channel windows (done before the windows are
+        looked at, and at every poll and setpoint, rather than by a task woken at every
+        reading: the windows read the same either way, the loop turns fewer times)."""
+        for dev, q in self._queues:
+            while not q.empty():
+                r = q.get_nowait()
+                name = self._by_source.get((dev, r.channel))
+                if name is None:
+                    continue
+                if isinstance(r, ReadingBlock):
+                    self.windows[name].add_block(r)
+                else:
+                    self.windows[name].add(r)
 
     async def _events(self, q: asyncio.Queue[HealthEvent]) -> None:
         while True:
@@ -355,6 +359,7 @@ class CampaignRuntime:
             delay = t0 + float(t_rel) - self.clock.now()
             if delay > 0:
                 await self.clock.sleep(delay)
+            self._take_readings()
             reason = self._guard() if guard else ""
             if reason:
                 held = self._sliders_now()
@@ -446,11 +451,13 @@ class CampaignRuntime:
 
     async def _until(self, test: Callable[[], bool], timeout: float) -> bool:
         deadline = self.clock.now() + timeout
-        while not test():
+        while True:
+            self._take_readings()
+            if test():
+                return True
             if self.clock.now() > deadline:
                 return False
             await self.clock.sleep(self.opt.poll_s)
-        return True
 
     async def _settle(self) -> tuple[str | None, float]:
         s = self.opt.settle
@@ -504,6 +511,7 @@ class CampaignRuntime:
         t0 = self.clock.now()
         await self.clock.sleep(self.opt.acquire_s)
         t1 = self.clock.now()
+        self._take_readings()
         stats = {name: w.stats(t0, t1) for name, w in self.windows.items()}
         # events about the window can be detected after it (a Stale proven by a later frame):
         # wait the drivers' detection latency before the window is judged

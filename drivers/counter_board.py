@@ -137,13 +137,14 @@ class CounterBoard(DriverBase):
     def stream_resumes(self, s: ChannelStream, a: int) -> bool:
         if a == 0:
             return self._total[s.channel] is None and self._raw[s.channel] is None
-        return self._total[s.channel] == int(s.extra["total"][a - 1]) and self._raw[
-            s.channel
-        ] == int(s.extra["raw"][a - 1])
+        ch = s.channel
+        return (
+            self._total[ch] == s.extra_["total"][a - 1] and self._raw[ch] == s.extra_["raw"][a - 1]
+        )
 
     def stream_taken(self, s: ChannelStream, k: int) -> None:
-        self._total[s.channel] = int(s.extra["total"][k])
-        self._raw[s.channel] = int(s.extra["raw"][k])
+        self._total[s.channel] = s.extra_["total"][k]
+        self._raw[s.channel] = s.extra_["raw"][k]
 
     def on_frame(self, msg: can.Message, t_clock: float, t_host: float) -> None:
         ch, spec = self._msgs[msg.arbitration_id]

@@ -48,8 +48,10 @@ class ChannelStream:
     seqs_: list[int] | None = None
     same_raw_: list[int] = dataclasses.field(default_factory=list)
     dirty_: list[int] = dataclasses.field(default_factory=list)
+    extra_: dict[str, list[Any]] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "extra_", {k: v.tolist() for k, v in self.extra.items()})
         object.__setattr__(self, "values_", self.values.tolist())
         object.__setattr__(self, "raws_", self.raws.tolist())
         object.__setattr__(self, "seqs_", None if self.seqs is None else self.seqs.tolist())
@@ -136,9 +138,10 @@ def take(
     i = 0 if bounds is None or bounds[1] - ws >= 1.0 else n
     while i < n:
         over = t_src[i:] - ws >= 1.0
-        if not over.any():
+        j = int(np.argmax(over))
+        if not over[j]:
             break
-        j = i + int(np.argmax(over))
+        j += i
         t = float(t_src[j])
         count = samples0 + j + 1
         h.window_rate = (count - wn) / (t - ws)
@@ -193,9 +196,10 @@ def evidence(
     i = 0
     while i < len(ev):
         over = ev[i:] > dl
-        if not over.any():
+        j = int(np.argmax(over))
+        if not over[j]:
             break
-        j = i + int(np.argmax(over))
+        j += i
         t = float(ev[j])
         if first is None:
             first = t
