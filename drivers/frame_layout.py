@@ -5,9 +5,11 @@ one message at once, driven by the same DBC (`drivers.dbc`) as the drivers' per-
 from its cantools definition; `decode(words)` takes the frames' payloads as little-endian uint64
 words (`payload_words`) and returns every signal's raw value per frame (int64), and `scaled`
 turns a raw array into what cantools' `decode` (with scaling) gives for that signal, with the
-same floating-point operations. A message it cannot lay out so (a big-endian, multiplexed,
-float, wider than 63 bits or valued-table signal, or more than 8 bytes) has no layout (`of`
-returns None) and is decoded frame by frame.
+same floating-point operations. `encode(values)` packs one frame as cantools' `encode` does
+(its own conversion of each value to raw), or says None for anything cantools would refuse or
+that it does not pack itself (the caller then asks cantools, which decides). A message it
+cannot lay out so (a big-endian, multiplexed, float, wider than 63 bits or valued-table signal,
+or more than 8 bytes) has no layout (`of` returns None) and is decoded frame by frame.
 
 Not modelled: the frames' length. A frame shorter than the message is not decoded here (cantools
 refuses it: the caller takes it frame by frame); bytes beyond the message's length are ignored,
@@ -17,6 +19,8 @@ as cantools ignores them.
 from __future__ import annotations
 
 import dataclasses
+import math
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -33,6 +37,9 @@ class Field:
     signed: bool
     scale: float | int | None
     offset: float | int
+    conversion: Any = dataclasses.field(default=None, compare=False, repr=False)
+    minimum: float | None = None
+    maximum: float | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,7 +75,17 @@ class FrameLayout:
                 scale = conv.scale
             else:
                 return None
-            fields[s.name] = Field(s.name, s.start, s.length, bool(s.is_signed), scale, conv.offset)
+            fields[s.name] = Field(
+                s.name,
+                s.start,
+                s.length,
+                bool(s.is_signed),
+                scale,
+                conv.offset,
+                conv,
+                s.minimum,
+                s.maximum,
+            )
         return FrameLayout(message.name, int(message.frame_id), int(message.length), fields)
 
     def decode(self, words: np.ndarray) -> dict[str, np.ndarray]:
@@ -83,6 +100,35 @@ class FrameLayout:
                 raw = np.where(raw >= (1 << (f.length - 1)), raw - (1 << f.length), raw)
             out[f.name] = raw
         return out
+
+    def encode(self, values: Mapping[str, Any]) -> bytes | None:
+        """The payload of one frame of these signal values (physical units), as cantools'
+        `encode` makes it; None for values it would refuse (another set of signals, a value out
+        of a signal's range or not a number) or that do not fit their field."""
+        if len(values) != len(self.fields) or any(k not in self.fields for k in values):
+            return None
+        word = 0
+        for f in self.fields.values():
+            v = values[f.name]
+            if not isinstance(v, int | float) or not math.isfinite(v):
+                return None
+            tol = abs(f.conversion.scale) * 1e-6
+            if f.minimum is not None and v < f.minimum - tol:
+                return None
+            if f.maximum is not None and v > f.maximum + tol:
+                return None
+            raw = f.conversion.numeric_scaled_to_raw(v)
+            if not isinstance(raw, int):
+                return None
+            lo, hi = (
+                (-(1 << (f.length - 1)), (1 << (f.length - 1)) - 1)
+                if f.signed
+                else (0, (1 << f.length) - 1)
+            )
+            if not lo <= raw <= hi:
+                return None
+            word |= (raw & ((1 << f.length) - 1)) << f.start
+        return word.to_bytes(self.length, "little")
 
     def scaled(self, name: str, raw: np.ndarray) -> np.ndarray:
         """What cantools' scaled decode gives for signal `name` of these raw values: the raw

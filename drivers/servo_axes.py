@@ -50,6 +50,7 @@ class ServoAxes(DriverBase):
         )
         db = load_database()
         self._cmd = [db.get_message_by_name(f"SERVO_CMD{i}") for i in range(1, n_axes + 1)]
+        self._cmd_layouts = [FrameLayout.of(m) for m in self._cmd]
         status = [db.get_message_by_name(f"SERVO_STATUS{i}") for i in range(1, n_axes + 1)]
         self._status = {m.frame_id: (ch, m) for ch, m in zip(channels, status, strict=True)}
         self._flags = {
@@ -68,15 +69,17 @@ class ServoAxes(DriverBase):
         if len(targets) != len(self._cmd):
             raise ValueError(f"{self.name}: {len(self._cmd)} targets expected, got {len(targets)}")
         self._seq = (self._seq + 1) % 256
-        for spec, target in zip(self._cmd, targets, strict=True):
-            data = spec.encode(
-                {
-                    "TARGET": float(target),
-                    "ENABLE": int(enable),
-                    "CLEAR_FAULT": int(clear_fault),
-                    "SEQ": self._seq,
-                }
-            )
+        for spec, layout, target in zip(self._cmd, self._cmd_layouts, targets, strict=True):
+            values = {
+                "TARGET": float(target),
+                "ENABLE": int(enable),
+                "CLEAR_FAULT": int(clear_fault),
+                "SEQ": self._seq,
+            }
+            # packed from the DBC's layout; cantools for anything the layout leaves to it
+            data = layout.encode(values) if layout is not None else None
+            if data is None:
+                data = spec.encode(values)
             self.transport.send(
                 can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False)
             )
@@ -105,10 +108,10 @@ class ServoAxes(DriverBase):
 
     def stream_taken(self, s: ChannelStream, k: int) -> None:
         self._flags[s.channel].update(
-            in_position=bool(s.extra["IN_POSITION"][k]),
+            in_position=bool(s.extra_["IN_POSITION"][k]),
             fault=False,
-            enabled=bool(s.extra["ENABLED"][k]),
-            cmd_seq=int(s.extra["CMD_SEQ"][k]),
+            enabled=bool(s.extra_["ENABLED"][k]),
+            cmd_seq=s.extra_["CMD_SEQ"][k],
         )
 
     def on_frame(self, msg: can.Message, t_clock: float, t_host: float) -> None:

@@ -40,6 +40,25 @@ def test_the_layout_decodes_every_message_as_cantools() -> None:
                 assert layout.scaled(name, raw[name][k : k + 1])[0] == value, (m.name, name)
 
 
+def test_the_layout_encodes_every_message_as_cantools() -> None:
+    rng = np.random.default_rng(5)
+    for m in load_database().messages:
+        layout = FrameLayout.of(m)
+        assert layout is not None, m.name
+        for _ in range(100):
+            values = {}
+            for sig in m.signals:
+                lo, hi = sig.minimum, sig.maximum
+                if sig.conversion.scale == 1 and sig.conversion.offset == 0:
+                    values[sig.name] = int(rng.integers(int(lo), int(hi) + 1))
+                else:
+                    values[sig.name] = float(rng.uniform(lo, hi)) * float(rng.choice([1, 1e-3]))
+            assert layout.encode(values) == m.encode(values), (m.name, values)
+        # beyond a signal's range: left to cantools, which refuses it
+        bad = {s.name: (s.maximum or 0) * 2 + 1 for s in m.signals}
+        assert layout.encode(bad) is None
+
+
 def _stream(seed: int, trouble: float, seconds: float = 0.8, start: float = 0.0) -> Recorded:
     """A recorded CAN stream of the rig's boards at 1 kHz (servo status at 100 Hz), received in
     batches of 1 to 8 ms, with trouble of every kind at random places (`trouble` scales how
