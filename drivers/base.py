@@ -25,7 +25,13 @@ start (or the transport's return). Two ways to see it:
   limit; `Stale.late` says how late the host ran that check. If this process itself stalled (a
   check runs more than half the limit late), silence is counted afresh: frames waiting in a
   socket or queue while this process was not running are not a silent device, and a simulated
-  device in this process was not running either.
+  device in this process was not running either. On a stepped clock over a replayed transport
+  that hears only what it delivers, the checks that cannot find a silence are passed over
+  (`_skip`): the same Stale events, at the same times.
+
+A replay's batch path (`drivers.stream`) takes a batch of samples whole where `_sample` would
+find nothing to report in any of them; `frame_streams`, `stream_resumes` and `stream_taken` are
+what a driver adds for it.
 
 Not detected: a device that keeps sending the same sequence number reads as duplicates, then as
 stale.

@@ -40,7 +40,7 @@ import numpy as np
 from drivers.can_transport import MAX_STAMP_AGE, deliver, frame_record
 from drivers.clock import Clock, wall_map
 from drivers.frame_layout import payload_words
-from drivers.stepped import SteppedLoop, stepped_loop
+from drivers.stepped import FixedWallMap, SteppedLoop, stepped_loop
 from drivers.stream import ChannelStream, evidence, resumes, take
 from drivers.tap import FrameBlock, RawRecord, Taps
 from drivers.transport import Subscribers, TransportHealth
@@ -322,7 +322,8 @@ class StreamBatches:
         bounds = np.concatenate(([0], starts, [len(t)])).astype(np.int64)
         wm = wall_map(clock)
         handlers = subs.unique()
-        active = type(wm).__name__ == "FixedWallMap" and all(h in handlers for h in subs.watchers)
+        # a fixed map: every frame's stamp gives the same source time whenever it is asked
+        active = isinstance(wm, FixedWallMap) and all(h in handlers for h in subs.watchers)
         drivers: list[tuple[Any, list[tuple[ChannelStream, list[int], np.ndarray]], bool]] = []
         stamps = np.asarray(r.stamps, dtype=np.float64)
         source = np.asarray(wm.clock_of(stamps), dtype=np.float64)
