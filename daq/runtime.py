@@ -36,15 +36,15 @@ from typing import Any
 
 import numpy as np
 
-from daq.acquire import ChannelStats, ChannelWindow, all_stable, reading_time, window_stats
+from daq.acquire import ChannelStats, ChannelWindow, all_stable
 from daq.boundary import CommandFaultError
 from daq.fault_policy import FaultPolicy
 from daq.observers import Observers, RunObserver
 from daq.recorder import Column, Recorder
 from daq.run_control import RunControl
 from drivers.clock import wall_map
-from drivers.events import HealthEvent, Reading, Recovered, SequenceGap, Stale
-from drivers.tap import RawRecord
+from drivers.events import HealthEvent, Reading, ReadingBlock, Recovered, SequenceGap, Stale
+from drivers.tap import FrameBlock, RawRecord
 
 log = logging.getLogger(__name__)
 
@@ -201,8 +201,9 @@ class CampaignRuntime:
         self.windows = {name: ChannelWindow(keep) for name in roles.measured()}
         self._by_source = {dc: name for name, dc in roles.measured().items()}
         self.events: list[HealthEvent] = []
-        self._raw: collections.deque[RawRecord] = collections.deque()
+        self._raw: collections.deque[RawRecord | FrameBlock] = collections.deque()
         self._tasks: list[asyncio.Task[None]] = []
+        self._queues: list[tuple[str, asyncio.Queue[Reading | ReadingBlock]]] = []
         self._posture = -1
         # the first `keep_rows` posture rows recorded by this runtime (an adaptive campaign's first
         # stage, for its intermediate identification; none by default: a long run stays flat)
@@ -213,9 +214,10 @@ class CampaignRuntime:
     # -- plumbing -------------------------------------------------------------------------------
     async def start(self) -> None:
         for t in self.conn.transports.values():
-            t.taps.add(self._raw.append)  # deque.append is safe from a reader thread
+            # deque.append is safe from a reader thread; a replay taps blocks of frames whole
+            t.taps.add(self._raw.append, blocks=True)
         for dev, driver in self.conn.drivers.items():
-            self._tasks.append(asyncio.create_task(self._readings(dev, driver.subscribe())))
+            self._queues.append((dev, _subscribe(driver)))
             self._tasks.append(asyncio.create_task(self._events(driver.events())))
         self._tasks.append(asyncio.create_task(self._drain_raw()))
         self.event("start", "runtime", "")
@@ -230,12 +232,20 @@ class CampaignRuntime:
                 await task
         self._drain_once()
 
-    async def _readings(self, dev: str, q: asyncio.Queue[Reading]) -> None:
-        while True:
-            r = await q.get()
-            name = self._by_source.get((dev, r.channel))
-            if name is not None:
-                self.windows[name].add(r)
+    def _take_readings(self) -> None:
+        """The drivers' readings so far into the channel windows (done before the windows are
+        looked at, and at every poll and setpoint, rather than by a task woken at every
+        reading: the windows read the same either way, the loop turns fewer times)."""
+        for dev, q in self._queues:
+            while not q.empty():
+                r = q.get_nowait()
+                name = self._by_source.get((dev, r.channel))
+                if name is None:
+                    continue
+                if isinstance(r, ReadingBlock):
+                    self.windows[name].add_block(r)
+                else:
+                    self.windows[name].add(r)
 
     async def _events(self, q: asyncio.Queue[HealthEvent]) -> None:
         while True:
@@ -277,7 +287,16 @@ class CampaignRuntime:
             table = f"raw/{r.kind}/{r.transport}"
             if table not in self.rec.tables:
                 continue
-            if r.kind == "can":
+            if isinstance(r, FrameBlock):
+                blocks = [r]  # with the blocks of the same transport that follow it
+                while (
+                    self._raw
+                    and isinstance(self._raw[0], FrameBlock)
+                    and self._raw[0].transport == r.transport
+                ):
+                    blocks.append(self._raw.popleft())  # type: ignore[arg-type]
+                self.rec.add_block(table, _frame_columns(blocks))
+            elif r.kind == "can":
                 data = np.zeros(8, dtype=np.uint8)
                 data[: len(r.data)] = np.frombuffer(r.data[:8], dtype=np.uint8)
                 self.rec.add(
@@ -340,6 +359,7 @@ class CampaignRuntime:
             delay = t0 + float(t_rel) - self.clock.now()
             if delay > 0:
                 await self.clock.sleep(delay)
+            self._take_readings()
             reason = self._guard() if guard else ""
             if reason:
                 held = self._sliders_now()
@@ -431,11 +451,13 @@ class CampaignRuntime:
 
     async def _until(self, test: Callable[[], bool], timeout: float) -> bool:
         deadline = self.clock.now() + timeout
-        while not test():
+        while True:
+            self._take_readings()
+            if test():
+                return True
             if self.clock.now() > deadline:
                 return False
             await self.clock.sleep(self.opt.poll_s)
-        return True
 
     async def _settle(self) -> tuple[str | None, float]:
         s = self.opt.settle
@@ -489,10 +511,8 @@ class CampaignRuntime:
         t0 = self.clock.now()
         await self.clock.sleep(self.opt.acquire_s)
         t1 = self.clock.now()
-        stats = {
-            name: window_stats(r for r in w.since(t0) if reading_time(r) <= t1)
-            for name, w in self.windows.items()
-        }
+        self._take_readings()
+        stats = {name: w.stats(t0, t1) for name, w in self.windows.items()}
         # events about the window can be detected after it (a Stale proven by a later frame):
         # wait the drivers' detection latency before the window is judged
         await self.clock.sleep(self.opt.judge_delay_s)
@@ -693,6 +713,33 @@ class CampaignRuntime:
                 f"after the last posture: {detail}; the fault policy aborts the campaign "
                 "(data kept: resume with daq run --resume)"
             )
+
+
+def _frame_columns(blocks: Sequence[FrameBlock]) -> dict[str, np.ndarray]:
+    """The rows of `/raw/can/<transport>` of received blocks of frames, in order."""
+    sizes = [len(b) for b in blocks]
+
+    def each(name: str) -> np.ndarray:
+        parts = [getattr(b, name) for b in blocks]
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+    return {
+        "t_clock": np.repeat([b.t_clock for b in blocks], sizes),
+        "t_host": np.repeat([b.t_host for b in blocks], sizes),
+        "stamp": each("stamps"),
+        "id": each("ids"),
+        "flags": each("extended").astype(np.uint8),
+        "dlc": each("dlc"),
+        "data": each("payload"),
+    }
+
+
+def _subscribe(driver: Any) -> asyncio.Queue[Any]:
+    """A driver's readings; in blocks where it hands them so (`DriverBase.subscribe`)."""
+    try:
+        return driver.subscribe(blocks=True)
+    except TypeError:  # a driver that hands readings one by one only
+        return driver.subscribe()
 
 
 def _detail(ev: HealthEvent) -> str:

@@ -25,7 +25,13 @@ start (or the transport's return). Two ways to see it:
   limit; `Stale.late` says how late the host ran that check. If this process itself stalled (a
   check runs more than half the limit late), silence is counted afresh: frames waiting in a
   socket or queue while this process was not running are not a silent device, and a simulated
-  device in this process was not running either.
+  device in this process was not running either. On a stepped clock over a replayed transport
+  that hears only what it delivers, the checks that cannot find a silence are passed over
+  (`_skip`): the same Stale events, at the same times.
+
+A replay's batch path (`drivers.stream`) takes a batch of samples whole where `_sample` would
+find nothing to report in any of them; `frame_streams`, `stream_resumes` and `stream_taken` are
+what a driver adds for it.
 
 Not detected: a device that keeps sending the same sequence number reads as duplicates, then as
 stale.
@@ -43,7 +49,9 @@ import dataclasses
 import logging
 import math
 import time
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+import numpy as np
 
 from drivers.clock import Clock
 from drivers.events import (
@@ -53,6 +61,7 @@ from drivers.events import (
     NoiseBurst,
     ParseError,
     Reading,
+    ReadingBlock,
     Recovered,
     SequenceGap,
     Stale,
@@ -60,6 +69,9 @@ from drivers.events import (
     StuckValue,
     TransportDown,
 )
+
+if TYPE_CHECKING:
+    from drivers.stream import ChannelStream
 
 log = logging.getLogger(__name__)
 
@@ -197,8 +209,9 @@ class DriverBase:
         self.stale_limit = self.stale_periods * self.period
         self.check_interval = max(self.period, self.stale_limit / 10.0)
         self._health = {ch: ChannelHealth() for ch in channels}
-        self._latest: dict[str, Reading] = {}
-        self._readers: list[asyncio.Queue[Reading]] = []
+        self._latest: dict[str, Reading | ReadingBlock] = {}  # a block: its last reading
+        self._readers: list[asyncio.Queue[Any]] = []
+        self._block_readers: set[int] = set()  # the queues that take a ReadingBlock whole
         self._listeners: list[asyncio.Queue[HealthEvent]] = []
         self._warned: set[int] = set()
         self._watchdog: asyncio.Task[None] | None = None
@@ -208,9 +221,13 @@ class DriverBase:
         self._first_evidence: float | None = None  # source time of the first frame since start
 
     # -- the Driver protocol -----------------------------------------------------------------
-    def subscribe(self, maxsize: int = 0) -> asyncio.Queue[Reading]:
-        q: asyncio.Queue[Reading] = asyncio.Queue(maxsize)
+    def subscribe(self, maxsize: int = 0, *, blocks: bool = False) -> asyncio.Queue[Any]:
+        """A queue of this driver's readings; `blocks`: readings taken together (a replay's
+        batch path) come as one `ReadingBlock`, else each comes as a `Reading`."""
+        q: asyncio.Queue[Any] = asyncio.Queue(maxsize)
         self._readers.append(q)
+        if blocks:
+            self._block_readers.add(id(q))
         return q
 
     def events(self, maxsize: int = 0) -> asyncio.Queue[HealthEvent]:
@@ -224,6 +241,8 @@ class DriverBase:
         r = self._latest.get(channel)
         if r is None:
             return None
+        if isinstance(r, ReadingBlock):
+            r = self._latest[channel] = r.last()
         h = self._health[channel]
         if r.valid and h.status in ("stale", "disconnected"):
             return dataclasses.replace(r, valid=False, status=h.status)
@@ -294,6 +313,45 @@ class DriverBase:
             except asyncio.QueueFull:
                 self._health[r.channel].dropped_readings += 1
                 self._refused(q, "readings")
+
+    def _publish_block(self, block: ReadingBlock) -> None:
+        """Publish valid readings of one channel taken together (`drivers.stream`): whole to the
+        queues that take blocks, one by one to the others."""
+        self._latest[block.channel] = block
+        readings: list[Reading] | None = None
+        for q in self._readers:
+            if id(q) in self._block_readers:
+                try:
+                    q.put_nowait(block)
+                except asyncio.QueueFull:
+                    self._health[block.channel].dropped_readings += len(block)
+                    self._refused(q, "readings")
+                continue
+            if readings is None:
+                readings = block.readings()
+            for r in readings:
+                try:
+                    q.put_nowait(r)
+                except asyncio.QueueFull:
+                    self._health[r.channel].dropped_readings += 1
+                    self._refused(q, "readings")
+
+    # -- the batch path of a replay (`drivers.stream`) ------------------------------------------
+    def frame_streams(
+        self, ids: np.ndarray, words: np.ndarray, dlc: np.ndarray
+    ) -> list[ChannelStream] | None:
+        """This driver's channels in a whole recorded stream of CAN frames (`ids`, payloads as
+        little-endian uint64 `words`, lengths `dlc`), converted and checked ahead; None: this
+        driver takes its frames one by one only."""
+        return None
+
+    def stream_resumes(self, s: ChannelStream, a: int) -> bool:
+        """Whether the driver's own conversion state (beyond its channels' health) is the one
+        the stream assumes before sample a (a counter's unwrapped count)."""
+        return True
+
+    def stream_taken(self, s: ChannelStream, k: int) -> None:
+        """The driver's own conversion state after sample k of the stream (taken whole)."""
 
     def _set_status(self, ch: str, status: Status, t_clock: float, t_host: float) -> None:
         h = self._health[ch]
@@ -520,12 +578,86 @@ class DriverBase:
                 self._declare_stale(ch, ev)
 
     async def _watch(self) -> None:
-        """Run `_check_stale` every `check_interval`, on a fixed schedule of clock time."""
+        """Run `_check_stale` every `check_interval`, on a fixed schedule of clock time; on a
+        stepped clock, over a replayed transport that hears no gaps, the checks that cannot
+        find a silence are passed over (`_skip`)."""
         due = self.clock.now() + self.check_interval
+        skipping = (
+            getattr(self.clock, "stepped", False)
+            and getattr(getattr(self, "transport", None), "heard_gaps", True) is False
+        )
         while True:
-            await self.clock.sleep(due - self.clock.now())
+            skip = self._skip(due) if skipping else None
+            if skip is None:
+                await self.clock.sleep(due - self.clock.now())
+            else:
+                due, at = skip
+                await _sleep_until(at)
             now = self.clock.now()
             self._check_stale(now, max(0.0, now - due))
             due += self.check_interval
             if due <= now:  # a stall: the checks that were due are gone, count from here
                 due = now + self.check_interval
+
+    def _skip(self, due: float) -> tuple[float, float] | None:
+        """On a stepped clock, over a transport that says nothing of what it heard (a replay of
+        a run recorded in real time): the last of the checks from `due` on that cannot find a
+        silence, as (its due time, the loop time it runs at) - the ones before it are passed
+        over, it runs (finding nothing), and the one after it runs as usual; None when there is
+        none to pass over. A check cannot find one when no watched channel has been silent for
+        more than the limit by its time, as far as the transport heard: such a transport hears
+        only what it delivers (`heard` is its last delivery), so a silence is measured up to the
+        check's time or that delivery, and what arrives meanwhile only shortens silences (a
+        channel watched again has just delivered); with no channel watched, at most as many
+        checks as fit in the limit are passed over. The loop's time is followed step by step as
+        `SteppedClock.sleep` and `asyncio.sleep` move it, so that every check runs at the time
+        and with the lateness it would have had."""
+        clock: Any = self.clock
+        loop, t0 = clock.loop, clock._t0
+        last_rx = self._transport_time("last_rx")
+        heard = self._transport_time("heard")
+        heard_until = heard if heard is not None else math.inf
+        quiet_since = max(last_rx if last_rx is not None else -math.inf, self._count_from)
+        since = min(
+            (
+                max(h.last_clock if h.last_clock is not None else -math.inf, quiet_since)
+                for _, h in self._watched()
+            ),
+            default=math.inf,
+        )
+        most = max(1, int(self.stale_limit / self.check_interval))
+        passed: tuple[float, float] | None = None
+        at = loop.time()
+        for k in range(1000):
+            dt = due - (at - t0)
+            if dt <= 0:
+                return passed
+            at = at + max(dt, math.ulp(at))
+            now = at - t0
+            late = max(0.0, now - due)
+            until = min(heard_until, now - late)
+            if late > self.stale_limit / 2 or until - since > self.stale_limit:
+                return passed
+            if not math.isfinite(since) and k >= most:
+                return passed
+            passed = (due, at)
+            if due + self.check_interval <= now:
+                return passed
+            due += self.check_interval
+        return passed
+
+
+async def _sleep_until(at: float) -> None:
+    """Sleep until the running loop's time is `at` (as `asyncio.sleep` does until its own)."""
+    loop = asyncio.get_running_loop()
+    future = loop.create_future()
+    handle = loop.call_at(at, _wake, future)
+    try:
+        await future
+    finally:
+        handle.cancel()
+
+
+def _wake(future: asyncio.Future[None]) -> None:
+    if not future.done():
+        future.set_result(None)
