@@ -29,6 +29,7 @@ import asyncio
 import collections
 import contextlib
 import dataclasses
+import inspect
 import logging
 import math
 from collections.abc import Callable, Mapping, Sequence
@@ -328,9 +329,13 @@ class CampaignRuntime:
                     )
 
     async def _drain_raw(self) -> None:
+        """Every 50 ms of clock time: the raw records to the recorder, and the drivers' readings
+        into the channel windows (which prune themselves), so that neither piles up while the
+        runtime looks at no window (a pause, an intermediate identification)."""
         while True:
             await asyncio.sleep(0.05)
             self._drain_once()
+            self._take_readings()
             self.rec.maybe_flush()
 
     # -- one posture ----------------------------------------------------------------------------
@@ -735,11 +740,13 @@ def _frame_columns(blocks: Sequence[FrameBlock]) -> dict[str, np.ndarray]:
 
 
 def _subscribe(driver: Any) -> asyncio.Queue[Any]:
-    """A driver's readings; in blocks where it hands them so (`DriverBase.subscribe`)."""
+    """A driver's readings; in blocks where it hands them so (`DriverBase.subscribe` takes
+    `blocks`; a driver that only matches the `Driver` protocol hands them one by one)."""
     try:
-        return driver.subscribe(blocks=True)
-    except TypeError:  # a driver that hands readings one by one only
-        return driver.subscribe()
+        takes_blocks = "blocks" in inspect.signature(driver.subscribe).parameters
+    except (TypeError, ValueError):  # a callable without a signature to read
+        takes_blocks = False
+    return driver.subscribe(blocks=True) if takes_blocks else driver.subscribe()
 
 
 def _detail(ev: HealthEvent) -> str:

@@ -94,7 +94,11 @@ def _local_cluster(n_workers: int) -> Any:
             # the scheduler's HTTP endpoints (health, metrics; no dashboard) on a free port
             # of 127.0.0.1, never on 8787 of every interface
             scheduler_kwargs={"dashboard": False, "dashboard_address": f"{LOCAL_HOST}:0"},
-            silence_logs=logging.ERROR,
+            # the workers' own log lines: what goes wrong in a cell reaches the client as the
+            # cell's exception, a lost worker as KilledWorker (a CommandFaultError here); what a
+            # worker logs at ERROR by itself is its heartbeat failing while the cluster closes
+            # (SIGINT, SIGTERM), a traceback under the one line of the interruption
+            silence_logs=logging.CRITICAL,
         )
     except BaseException:
         # the startup's own tasks, cut short, would each log "Task exception was never
