@@ -172,10 +172,13 @@ def wait_for_temp(d: Path, pid: int, timeout: float = 60.0) -> bool:
     raise AssertionError("the write did not start")
 
 
-def measure_write_window(d: Path, run: Path, pristine: Path) -> float:
-    """Seconds from the temporary file's appearance to its rename, in an uninterrupted save (a
-    save this process was too busy to see begin is tried again)."""
-    for _ in range(5):
+def measure_write_window(d: Path, run: Path, pristine: Path, saves: int = 3) -> float:
+    """Seconds from the temporary file's appearance to its rename: the median of `saves`
+    uninterrupted saves (one save's copy and fsync can take several times the usual while the
+    disk is busy, and kills aimed over such a window mostly land after the rename); a save this
+    process was too busy to see begin is tried again."""
+    windows: list[float] = []
+    for _ in range(5 * saves):
         shutil.copyfile(pristine, run)
         pid = fork_daq(["identify", run.name, "--save", "-q"], d, d / "err.txt")
         started = wait_for_temp(d, pid)
@@ -185,7 +188,9 @@ def measure_write_window(d: Path, run: Path, pristine: Path) -> float:
         window = time.monotonic() - t0
         assert wait_status(pid) == 0, (d / "err.txt").read_text()
         if started:
-            return window
+            windows.append(window)
+            if len(windows) == saves:
+                return float(np.median(windows))
     raise AssertionError("never saw the save's temporary file")
 
 
