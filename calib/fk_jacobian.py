@@ -18,16 +18,6 @@ from calib.model import POSE4, ik_parameter_jacobian
 from calib.parameters import L0_INDEX, N_PARAMS, N_PER_CHAIN, ParameterSpace
 
 
-def computed_pose_derivatives(
-    space: ParameterSpace, p: np.ndarray, g: Geometry, poses: np.ndarray, free: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """dX_c/dp over the free parameters (N, 6, nf) of the FK solutions `poses` (N, 6) of the
-    geometry g = space.to_geometry(p), and (dIK/dX)^-1 (N, 6, 6). The device's L0 and gamma
-    do not move the computed pose: their columns are zero."""
-    jinv, dlam = chain_derivatives(space, p, g, poses)
-    return pose_derivatives(jinv, dlam, free), jinv
-
-
 def pose_derivatives(jinv: np.ndarray, dlam: np.ndarray, free: np.ndarray) -> np.ndarray:
     """dX_c/dp (N, 6, nf) over the free parameters from the factors of `chain_derivatives`."""
     n = jinv.shape[0]
@@ -44,21 +34,12 @@ def pose_derivatives(jinv: np.ndarray, dlam: np.ndarray, free: np.ndarray) -> np
     return out
 
 
-def weighted_pose_error_jacobian(
-    W: np.ndarray, dxm_free: np.ndarray, dxc_free: np.ndarray
-) -> np.ndarray:
-    """d(W e)/dp (4N, nf) of the whitened pose errors e = X_m - X_c[POSE4], from the whitening
-    W (N, 4, 4), dX_m/dp (N, 4, nf) and dX_c/dp (N, 6, nf), rows posture by posture."""
-    de = dxm_free - dxc_free[:, POSE4, :]
-    return np.matmul(W, de).reshape(-1, de.shape[2])
-
-
 def chain_derivatives(
     space: ParameterSpace, p: np.ndarray, g: Geometry, poses: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """(dIK/dX)^-1 (N, 6, 6) and dlambda_c/d(chain c's 9 parameters) (N, 6, 9) at the FK
     solutions `poses` of g = space.to_geometry(p): the two factors of dX_c/dp, which
-    `computed_pose_derivatives` multiplies out into (N, 6, nf)."""
+    `pose_derivatives` multiplies out into (N, 6, nf)."""
     t = chain_terms(g, poses)
     jinv = np.linalg.inv(pose_jacobian(g, poses, t))
     return jinv, ik_parameter_jacobian(space, p, g, poses, t)
@@ -69,8 +50,8 @@ def weighted_fk_jacobian(
 ) -> np.ndarray:
     """d(W e)/dp (4N, nf) of the whitened pose errors e = X_m - X_c[POSE4] from the factors of
     `chain_derivatives` and the measured position's derivatives by L0 and gamma (N, 3, 2,
-    `calib.model.measured_device_jacobian`), rows posture by posture: the matrix of
-    `weighted_pose_error_jacobian` without forming dX_c/dp. Chain c's nine columns are
+    `calib.model.measured_device_jacobian`), rows posture by posture: W (dX_m/dp -
+    dX_c/dp[POSE4]) without forming dX_c/dp. Chain c's nine columns are
     (W (dIK/dX)^-1[POSE4])[:, :, c] times dlambda_c/dp_c (one broadcast product over (N, 4, 6,
     9)); the measured position moves with L0 and gamma only, which do not move the computed
     pose, and the measured phi with neither."""

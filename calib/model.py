@@ -65,15 +65,6 @@ def expand_chain_blocks(block: np.ndarray) -> np.ndarray:
     return full
 
 
-def chain_diagonal(block: np.ndarray) -> np.ndarray:
-    """Per-chain derivatives (N, 6, 9) of lambda_c placed into full rows (N, 6, 56)."""
-    n = block.shape[0]
-    full = np.zeros((n, N_CHAINS, N_PARAMS))
-    c = np.arange(N_CHAINS)[:, None]
-    full[:, c, N_PER_CHAIN * c + np.arange(N_PER_CHAIN)[None]] = block
-    return full
-
-
 def weighted_ik_jacobian(
     W: np.ndarray, block: np.ndarray, jx_position: np.ndarray, d_device: np.ndarray
 ) -> np.ndarray:
@@ -82,10 +73,11 @@ def weighted_ik_jacobian(
     `ik_parameter_jacobian`, dIK/d(x, y, z) (N, 6, 3) and the measured position's derivatives
     by L0 and gamma (N, 3, 2), the only parameters that move it (`measured_device_jacobian`).
 
-    The same matrix as W @ (chain_diagonal(block) + jx_position @ dX_m/dp), formed from its
-    structure: chain c's nine columns of W @ chain_diagonal(block) are W[:, :, c] times
-    block[:, c, :] (one broadcast product), and the measured position's two columns are a
-    (6, 3) by (3, 2) product per posture, so no (N, 6, 6) by (N, 6, 56) product is formed."""
+    The same matrix as W @ (D + jx_position @ dX_m/dp), D (N, 6, 56) holding each chain's
+    derivatives in its own nine columns, formed from that structure: chain c's nine columns of
+    W @ D are W[:, :, c] times block[:, c, :] (one broadcast product), and the measured
+    position's two columns are a (6, 3) by (3, 2) product per posture, so no (N, 6, 6) by
+    (N, 6, 56) product is formed."""
     n = block.shape[0]
     out = np.empty((n, N_CHAINS, N_PARAMS))
     chains = out[:, :, :L0_INDEX]

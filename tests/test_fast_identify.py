@@ -11,15 +11,13 @@ from calib import IdentifyOptions, ParameterSpace, SensorNoise, forward_kinemati
 from calib.evaluation import compare
 from calib.fk_jacobian import (
     chain_derivatives,
-    computed_pose_derivatives,
     linear_pose_change,
+    pose_derivatives,
     weighted_fk_jacobian,
-    weighted_pose_error_jacobian,
 )
 from calib.kinematics import chain_terms, pose_jacobian
 from calib.model import (
     POSE4,
-    chain_diagonal,
     computed_pose_jacobian,
     ik_parameter_jacobian,
     measured_device_jacobian,
@@ -125,19 +123,24 @@ def test_fast_fk_jacobian_equals_the_dense_assembly() -> None:
         free = ~match_names(fixed)
         de = measured_pose_jacobian(nominal, m) - dxc_full[:, POSE4, :]
         J_old = np.einsum("nij,njk->nik", W, de[:, :, free]).reshape(-1, int(free.sum()))
-        dxc, jinv = computed_pose_derivatives(space, p, nominal, poses, free)
-        J = weighted_pose_error_jacobian(W, measured_pose_jacobian(nominal, m)[:, :, free], dxc)
-        np.testing.assert_array_equal(dxc, dxc_full[:, :, free])
+        jinv, dlam = chain_derivatives(space, p, nominal, poses)
+        np.testing.assert_array_equal(pose_derivatives(jinv, dlam, free), dxc_full[:, :, free])
         np.testing.assert_array_equal(jinv, jinv_full)
-        np.testing.assert_allclose(J, J_old, rtol=0, atol=1e-13 * np.max(np.abs(J_old)))
-        jinv2, dlam = chain_derivatives(space, p, nominal, poses)
-        J_fused = weighted_fk_jacobian(W, jinv2, dlam, measured_device_jacobian(nominal, m), free)
+        J_fused = weighted_fk_jacobian(W, jinv, dlam, measured_device_jacobian(nominal, m), free)
         np.testing.assert_allclose(J_fused, J_old, rtol=0, atol=1e-13 * np.max(np.abs(J_old)))
     # the linear change of the computed poses, without dX_c/dp formed
     dp = np.random.default_rng(3).normal(size=p.size) * 1e-4
     np.testing.assert_allclose(
         linear_pose_change(jinv_full, dlam, dp), dxc_full @ dp, rtol=0, atol=1e-15
     )
+
+
+def _chain_diagonal(block: np.ndarray) -> np.ndarray:
+    """Per-chain derivatives (N, 6, 9) of lambda_c placed into full rows (N, 6, 56)."""
+    full = np.zeros((block.shape[0], 6, 56))
+    c = np.arange(6)[:, None]
+    full[:, c, 9 * c + np.arange(9)[None]] = block
+    return full
 
 
 def test_structured_ik_jacobian_equals_the_dense_product() -> None:
@@ -150,7 +153,7 @@ def test_structured_ik_jacobian_equals_the_dense_product() -> None:
     block = ik_parameter_jacobian(space, p, nominal, poses, t)
     dxm = measured_pose_jacobian(nominal, m)[:, :3, :]
     W = np.random.default_rng(4).normal(size=(len(m), 6, 6))
-    dense = W @ (chain_diagonal(block) + jx[:, :, :3] @ dxm)
+    dense = W @ (_chain_diagonal(block) + jx[:, :, :3] @ dxm)
     fast = weighted_ik_jacobian(W, block, jx[:, :, :3], measured_device_jacobian(nominal, m))
     np.testing.assert_allclose(fast, dense, rtol=0, atol=1e-13 * np.max(np.abs(dense)))
 
