@@ -20,6 +20,7 @@ handled here and not by the interpreter at exit.
 
 from __future__ import annotations
 
+import asyncio
 import errno
 import os
 import signal
@@ -27,6 +28,7 @@ import sys
 import traceback
 from collections.abc import Callable
 from types import FrameType
+from typing import Any
 
 from calib.errors import InputError
 from drivers.connect import TransportError
@@ -40,6 +42,29 @@ class CommandFaultError(RuntimeError):
 
 class Terminated(KeyboardInterrupt):
     """SIGTERM, raised in the main thread like SIGINT's KeyboardInterrupt."""
+
+
+class SignalStop:
+    """SIGINT and SIGTERM cancel the task of a command's asyncio main coroutine (`install`,
+    called inside it), so that its `finally` blocks run on the loop; `interruption()` is what the
+    command then raises to this boundary: Terminated for SIGTERM, KeyboardInterrupt for SIGINT,
+    whichever came first."""
+
+    def __init__(self, signals: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)) -> None:
+        self.signals = signals
+        self.received: list[int] = []
+
+    def install(self) -> asyncio.Task[Any]:
+        """Handle the signals on the running loop; returns the task they cancel."""
+        loop = asyncio.get_running_loop()
+        task = asyncio.current_task()
+        assert task is not None
+        for sig in self.signals:
+            loop.add_signal_handler(sig, lambda s=sig: (self.received.append(s), task.cancel()))
+        return task
+
+    def interruption(self) -> KeyboardInterrupt:
+        return Terminated() if self.received[:1] == [signal.SIGTERM] else KeyboardInterrupt()
 
 
 def one_line(text: str) -> str:

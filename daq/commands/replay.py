@@ -13,7 +13,6 @@ import asyncio
 import json
 import logging
 import math
-import signal
 from pathlib import Path
 from typing import Any
 
@@ -59,6 +58,7 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from calib import InputError
+    from daq.boundary import SignalStop
     from daq.commands.run import identify_run
     from daq.overrides import parse_override
     from daq.recorded_run import recorded_campaign
@@ -81,14 +81,10 @@ def run(args: argparse.Namespace) -> int:
     campaign = recorded.campaign
     kinds = {n: t.kind for n, t in campaign.rig.spec.transports.items()}
     recording = read_recording(original, kinds)  # refused here (exit 2) before any write
-    stop: list[int] = []
+    stops = SignalStop()
 
     async def main() -> Any:
-        loop = asyncio.get_running_loop()
-        task = asyncio.current_task()
-        assert task is not None
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, lambda s=sig: (stop.append(s), task.cancel()))
+        stops.install()
         return await replay(recorded, original, out, args.speed, recording)
 
     factory = SteppedLoop if args.speed == "max" else None
@@ -96,11 +92,7 @@ def run(args: argparse.Namespace) -> int:
         with asyncio.Runner(loop_factory=factory) as runner:
             result = runner.run(main())
     except asyncio.CancelledError:
-        from daq.boundary import Terminated
-
-        if stop and stop[0] == signal.SIGTERM:
-            raise Terminated() from None
-        raise KeyboardInterrupt() from None
+        raise stops.interruption() from None
     identified = None
     if campaign.spec.identify.enabled and not args.no_identify:
         try:

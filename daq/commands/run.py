@@ -17,7 +17,6 @@ import argparse
 import asyncio
 import contextlib
 import logging
-import signal
 import sys
 from pathlib import Path
 from typing import Any
@@ -58,7 +57,7 @@ def _resumed(path: Path) -> tuple[Any, Any, Any]:
 def run(args: argparse.Namespace) -> int:
     from calib import InputError
     from daq import telemetry
-    from daq.boundary import Terminated
+    from daq.boundary import SignalStop
     from daq.campaign import load_campaign
     from daq.campaign_run import execute
     from daq.overrides import parse_override
@@ -90,16 +89,12 @@ def run(args: argparse.Namespace) -> int:
 
     total = campaign.spec.postures.count if plan.stage == "first" else len(plan)
     display = _Display(total, quiet=args.quiet)
-    stop_signal: list[int] = []
+    stops = SignalStop()
     # [telemetry.mqtt]: refused here (exit 2) before anything is connected or written
     tele = telemetry.for_campaign(campaign, out, total)
 
     async def main() -> Any:
-        loop = asyncio.get_running_loop()
-        task = asyncio.current_task()
-        assert task is not None
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, lambda s=sig: (stop_signal.append(s), task.cancel()))
+        stops.install()
         # opt-in: HEXDAQ_LOOP_LAG=PATH.json measures the event loop's lag (daq/loop_lag.py)
         from daq import loop_lag
 
@@ -133,9 +128,7 @@ def run(args: argparse.Namespace) -> int:
             with display:
                 outcome = run_loop(campaign.rig, main())
         except asyncio.CancelledError:
-            if stop_signal and stop_signal[0] == signal.SIGTERM:
-                raise Terminated() from None
-            raise KeyboardInterrupt() from None
+            raise stops.interruption() from None
         p = outcome.progress
         print(
             f"{out}: {p.done} of {outcome.planned} postures, {p.valid} valid, {p.retried} retried"

@@ -118,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
     import signal
 
     from calib import InputError
-    from daq.boundary import Terminated
+    from daq.boundary import SignalStop
     from daq.rigfile import load_rig
     from daq.safe_write import Output, check_outputs
     from daq.simulated import serve
@@ -143,27 +143,20 @@ def run(args: argparse.Namespace) -> int:
         [Output(args.endpoints, "--endpoints", is_stale_endpoints)], inputs, force=args.force
     )
     check_pty_link(pty_link_path(out), inputs, force=args.force)
-    got: list[int] = []
+    stops = SignalStop((signal.SIGTERM,) if args.owned else (signal.SIGTERM, signal.SIGINT))
     if args.owned:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     async def main() -> None:
-        loop = asyncio.get_running_loop()
-        task = asyncio.current_task()
-        assert task is not None
-        signals = (signal.SIGTERM,) if args.owned else (signal.SIGTERM, signal.SIGINT)
-        for sig in signals:
-            loop.add_signal_handler(sig, lambda s=sig: (got.append(s), task.cancel()))
-        if args.owned:
-            watch_owner(loop, task.cancel)  # the owner is gone: a quiet end, status 0
+        task = stops.install()
+        if args.owned:  # the owner is gone: a quiet end, status 0
+            watch_owner(asyncio.get_running_loop(), task.cancel)
         await serve(rig, out)
 
     with contextlib.suppress(asyncio.CancelledError):
         asyncio.run(main())
-    if got and got[0] == signal.SIGTERM:
-        raise Terminated()
-    if got:
-        raise KeyboardInterrupt()
+    if stops.received:
+        raise stops.interruption()
     return 0
 
 
