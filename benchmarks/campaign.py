@@ -20,7 +20,9 @@ Two parts (`--part stepped|realtime|both`), each `daq run` as a child process
    DBC), the event loop's lag p50/p99/max (the product's opt-in monitor, HEXDAQ_LOOP_LAG,
    daq/loop_lag.py), against the same monitor on an idle loop of this process (the floor of
    this machine), the CPU share of the process, and how long the loop was held by the
-   recorder's flushes (Recorder._flush, with its fsync at each posture) and the runtime's drain
+   recorder's flushes (Recorder._flush; its fsync at each posture waits in the recorder's own
+   thread on real time), its table writes (_Table.write, a table per turn of the loop between
+   flushes) and the runtime's drain
    of raw records (CampaignRuntime._drain_once): both are timed in the child by wrapping them
    (two clock reads a call; `--no-trace` runs the plain command), and each of the monitor's
    largest lags is matched with the traced call that held the loop then.
@@ -86,6 +88,7 @@ def timed(cls, name, label):
             calls.append((name, t0, time.monotonic() - t0, time.thread_time() - c0))
     setattr(cls, name, wrapper)
 timed(daq.recorder.Recorder, "_flush", "recorder flush")
+timed(daq.recorder._Table, "write", "recorder table write")
 timed(daq.runtime.CampaignRuntime, "_drain_once", "runtime drain")
 def dump():
     with open(os.environ["HEXDAQ_BENCH_TRACE"], "w") as f:
@@ -516,7 +519,8 @@ def realtime(args: argparse.Namespace, work: Path, figs: Figures, backend: str =
     print(
         "   "
         + (
-            "python -m daq.cli (with Recorder._flush and CampaignRuntime._drain_once timed) "
+            "python -m daq.cli (with Recorder._flush, _Table.write and CampaignRuntime._drain_once "
+            "timed) "
             if args.trace
             else "python -m daq.cli "
         )
@@ -678,7 +682,7 @@ def realtime(args: argparse.Namespace, work: Path, figs: Figures, backend: str =
         + (" (30 s instead of 60 s to fit make bench in 10 minutes)" if args.seconds < 60 else "")
         + "; drivers, runtime and recorder"
         + (
-            "; Recorder._flush and CampaignRuntime._drain_once timed in the child"
+            "; Recorder._flush, _Table.write and CampaignRuntime._drain_once timed in the child"
             if args.trace
             else ""
         )

@@ -32,7 +32,7 @@ import h5py
 import numpy as np
 
 from calib import InputError, inverse_kinematics
-from daq import __version__
+from daq import __version__, collector
 from daq.boundary import CommandFaultError
 from daq.campaign import Campaign
 from daq.fault_policy import FaultPolicy, Rule
@@ -219,6 +219,7 @@ async def execute(
     )
     prior_valid = int(np.sum(recorded.valid)) if recorded is not None else 0
     conn = await connect(campaign.rig, clock, make_transport=make_transport)
+    stack = contextlib.ExitStack()
     locks: list[int] = []
     rec: Recorder | None = None
     runtime: CampaignRuntime | None = None
@@ -259,6 +260,8 @@ async def execute(
         runtime.progress.valid = prior_valid
         runtime.progress.total = total
         await runtime.start()
+        # what is built by now lives as long as the run (`daq.collector`)
+        stack.enter_context(collector.frozen())
         sim_start = conn.sim.counts() if conn.sim is not None else None
         if conn.sim is not None:
             behind = BehindWatch(conn.sim.rig, runtime)
@@ -292,6 +295,7 @@ async def execute(
             _set(rec, "state", "stopped")
         raise
     finally:
+        stack.close()
         if watch is not None:
             watch.cancel()
             with contextlib.suppress(asyncio.CancelledError):
@@ -354,11 +358,20 @@ class BehindWatch:
 
 
 def _record_plan(rec: Recorder, plan: Plan, offset: int = 0) -> None:
-    posture_rows, setpoint_rows = plan_rows(plan, offset)
-    for row in posture_rows:
-        rec.add("plan/postures", row)
-    for row in setpoint_rows:
-        rec.add("plan/setpoints", row)
+    """The plan's rows (`plan_rows`) into the run file, as blocks of columns: a row dictionary
+    per setpoint held the loop for about 100 ms at the default campaign's 36,000 setpoints."""
+    rec.add_block(
+        "plan/postures",
+        {"stage": plan.stage, "source": plan.source, "pose": plan.poses, "sliders": plan.sliders},
+    )
+    rec.add_block(
+        "plan/setpoints",
+        {
+            "move": plan.moves.move_of_setpoint() + offset,
+            "t": plan.moves.setpoint_time,
+            "sliders": plan.moves.setpoint_sliders,
+        },
+    )
     rec.maybe_flush()
 
 

@@ -27,11 +27,13 @@ which checks the layout and rebuilds the file (see there).
 
 from __future__ import annotations
 
+import asyncio
 import dataclasses
 import logging
 import os
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +43,7 @@ import numpy as np
 from calib import InputError
 from daq.runfile import FORMAT, FORMAT_VERSION, LIBVER, POSTURE_FIELDS
 from daq.safe_write import OutputError, temp_path_for
+from drivers.stepped import stepped_loop
 
 log = logging.getLogger(__name__)
 
@@ -143,21 +146,50 @@ class _Table:
                 {c.name: _encode([r[c.name] for r in rows], c.h5dtype()) for c in self.columns}
             )
 
-    def write(self) -> int:
-        """Write the buffered rows; returns how many were written."""
+    def _take(self) -> tuple[int, dict[str, np.ndarray]] | None:
+        """The buffered rows as columns, with the rows they take reserved at the table's end:
+        (first row, columns); None when nothing is buffered."""
         self._encode_pending()
         parts, self.parts = self.parts, []
         if not parts:
-            return 0
-        m = sum(len(p[self.columns[0].name]) for p in parts)
+            return None
+        columns = {}
         for c in self.columns:
             chunks = [p[c.name] for p in parts]
-            data = chunks[0] if len(chunks) == 1 else np.concatenate(chunks)
-            ds = self.ds[c.name]
-            ds.resize((self.n + m, *c.shape))
-            ds[self.n : self.n + m] = data
-        self.n += m
-        return m
+            columns[c.name] = chunks[0] if len(chunks) == 1 else np.concatenate(chunks)
+        start = self.n
+        self.n += len(columns[self.columns[0].name])
+        return start, columns
+
+    def _put(self, c: Column, start: int, data: np.ndarray) -> None:
+        ds = self.ds[c.name]
+        end = start + len(data)
+        if ds.shape[0] < end:  # (a write reserved after this one may have grown it already)
+            ds.resize((end, *c.shape))
+        ds[start:end] = data
+
+    def write(self) -> int:
+        """Write the buffered rows; returns how many were written."""
+        taken = self._take()
+        if taken is None:
+            return 0
+        start, columns = taken
+        for c in self.columns:
+            self._put(c, start, columns[c.name])
+        return self.n - start
+
+    def write_steps(self) -> Iterator[None]:
+        """`write` a column at a time, pausing after each (a generator: the caller turns the
+        loop in between). Rows buffered meanwhile are written by a later write, after these:
+        their rows are reserved at once. A reader may meanwhile see the table's columns at
+        different lengths, as after a crash: readers take the rows every column has."""
+        taken = self._take()
+        if taken is None:
+            return
+        start, columns = taken
+        for c in self.columns:
+            self._put(c, start, columns[c.name])
+            yield
 
 
 class Recorder:
@@ -168,14 +200,14 @@ class Recorder:
         self.f = f
         self.layout = layout
         self.flush_interval_s = flush_interval_s
+        # the run file's required columns written last: a posture whose write was cut short
+        # lacks a row in one of them, so that every reader leaves it out (`add_posture_on_loop`)
         self.postures = _Table(
-            f["postures"], [*required_posture_columns(), *layout.posture_columns]
+            f["postures"], [*layout.posture_columns, *required_posture_columns()]
         )
         self.tables = {name: _Table(f[name], cols) for name, cols in layout.tables.items()}
         self._last_flush = time.monotonic()
-        self.flush_seconds: list[
-            float
-        ] = []  # host time of each flush, for the runtime's lag figures
+        self._fsync_thread: ThreadPoolExecutor | None = None  # at the first posture in real time
 
     # -- creation ---------------------------------------------------------------------------------
     @classmethod
@@ -266,7 +298,9 @@ class Recorder:
 
             def copy_rows(rec: Recorder) -> None:
                 for name, cols in tables.items():
-                    n = int(old[f"{name}/{cols[0].name}"].shape[0])
+                    # the rows every column has (a writer killed between two columns' writes
+                    # leaves the later columns shorter)
+                    n = min(int(old[f"{name}/{c.name}"].shape[0]) for c in cols)
                     for c in cols:
                         ds = rec.f[f"{name}/{c.name}"]
                         ds.resize((n, *c.shape))
@@ -295,13 +329,59 @@ class Recorder:
         self.postures.add(row)
         self._flush(fsync=True)
 
+    async def add_posture_on_loop(self, row: Mapping[str, Any]) -> None:
+        """`add_posture` for a task on the event loop, holding it as little as it can: the
+        stream tables are written a column per turn of the loop first, and on a real-time loop
+        the fsync (milliseconds of waiting for the disk) runs in the recorder's own thread while
+        the loop goes on. On a stepped loop it stays on the loop: a wait for a thread would let
+        simulated time jump. Durable when it returns, as `add_posture`. The posture's row is
+        written a column per turn of the loop too: until its last column is written, a reader
+        (`daq.runfile.read_run`) does not count it."""
+        await self.write_streams()
+        self.postures.add(row)
+        await self._write_stepwise(self.postures)
+        if stepped_loop() is not None:
+            self._flush(fsync=True)
+            return
+        self._flush(fsync=False)
+        if self._fsync_thread is None:
+            self._fsync_thread = ThreadPoolExecutor(1, thread_name_prefix="recorder-fsync")
+        fd = self.f.id.get_vfd_handle()
+        try:
+            await asyncio.get_running_loop().run_in_executor(self._fsync_thread, os.fsync, fd)
+        except OSError as exc:
+            raise OutputError(str(self.path), "", f"cannot write: {exc}") from None
+
     def maybe_flush(self) -> None:
         """Flush the buffered stream rows if `flush_interval_s` of host time has passed."""
         if time.monotonic() - self._last_flush >= self.flush_interval_s:
             self._flush(fsync=False)
 
+    async def write_streams(self) -> None:
+        """Write every stream table's buffered rows, a column per turn of the loop (all at once
+        held the loop for up to 30 ms at 1 kHz per board). Rows buffered meanwhile keep their
+        order (`_Table.write_steps`)."""
+        for t in self.tables.values():
+            await self._write_stepwise(t)
+
+    async def _write_stepwise(self, table: _Table) -> None:
+        steps = table.write_steps()
+        while True:
+            try:
+                next(steps)
+            except StopIteration:
+                return
+            except OSError as exc:
+                raise OutputError(str(self.path), "", f"cannot write: {exc}") from None
+            await asyncio.sleep(0)
+
+    async def flush_when_due(self) -> None:
+        """`maybe_flush` with the stream tables written in steps (`write_streams`)."""
+        if time.monotonic() - self._last_flush >= self.flush_interval_s:
+            await self.write_streams()
+            self._flush(fsync=False)
+
     def _flush(self, *, fsync: bool) -> None:
-        t0 = time.perf_counter()
         try:
             self.postures.write()
             for t in self.tables.values():
@@ -312,7 +392,6 @@ class Recorder:
         except OSError as exc:
             raise OutputError(str(self.path), "", f"cannot write: {exc}") from None
         self._last_flush = time.monotonic()
-        self.flush_seconds.append(time.perf_counter() - t0)
 
     def set_attr(self, key: str, value: Any) -> None:
         """Set a root attribute (allowed in SWMR mode for existing attributes only: declare it in
@@ -321,6 +400,9 @@ class Recorder:
 
     def close(self) -> None:
         """Write what is buffered, make it durable, close the file."""
+        if self._fsync_thread is not None:
+            self._fsync_thread.shutdown(wait=True)  # an fsync under way ends first
+            self._fsync_thread = None
         if not self.f.id.valid:
             return
         try:

@@ -99,7 +99,10 @@ def _read_recording(path: Path, transports: dict[str, str]) -> Recording:
             if key not in f:
                 raise InputError(str(path), "/" + key, "missing: no traffic was recorded")
             g = f[key]
-            cols = {c: g[c][()] for c in g}
+            # the rows every column has: a writer killed between two columns' writes (they are
+            # written a column per turn of its loop) leaves the later ones shorter
+            n = min((g[c].shape[0] for c in g), default=0)
+            cols = {c: g[c][:n] for c in g}
             if kind == "can" and "stamp" not in cols:
                 raise InputError(str(path), f"/{key}/stamp", "missing: frames without stamps")
             flags = cols.get("flags", np.zeros(len(cols["t_clock"]), dtype=np.uint8))

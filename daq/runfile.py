@@ -296,16 +296,17 @@ def _read_run(path: Path) -> RunData:
         if not isinstance(grp, h5py.Group):
             raise InputError(str(path), "/postures", "must be a group, found a dataset")
         arrays: dict[str, np.ndarray] = {}
-        n: int | None = None
         for name, (cols, _) in {**POSTURE_FIELDS, "valid": (None, "")}.items():
-            arr = _posture_array(grp, name, cols, path)
-            if n is None:
-                n = arr.shape[0]
-            elif arr.shape[0] != n:
-                raise InputError(
-                    str(path), f"/postures/{name}", f"has {arr.shape[0]} rows, expected {n}"
-                )
-            arrays[name] = arr
+            arrays[name] = _posture_array(grp, name, cols, path)
+        # a writer stopped while it wrote a posture (a column at a time) leaves that row in some
+        # columns only: it was not completed and is left out; any other difference is refused
+        lengths = {name: a.shape[0] for name, a in arrays.items()}
+        n = min(lengths.values())
+        if max(lengths.values()) > n + 1:
+            first = next(iter(lengths.values()))
+            name, rows = next((k, r) for k, r in lengths.items() if r != first)
+            raise InputError(str(path), f"/postures/{name}", f"has {rows} rows, expected {first}")
+        arrays = {name: a[:n] for name, a in arrays.items()}
         sim = _get(f, "sim", path, "/sim")
         truth = None
         if isinstance(sim, h5py.Group) and _get(sim, "truth", path, "/sim/truth") is not None:

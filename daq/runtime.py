@@ -41,15 +41,16 @@ from daq.acquire import ChannelStats, ChannelWindow, all_stable
 from daq.boundary import CommandFaultError
 from daq.fault_policy import FaultPolicy
 from daq.observers import Observers, RunObserver
+from daq.raw_drain import RawDrain
 from daq.recorder import Column, Recorder
 from daq.run_control import RunControl
 from drivers.clock import wall_map
 from drivers.events import HealthEvent, Reading, ReadingBlock, Recovered, SequenceGap, Stale
-from drivers.tap import FrameBlock, RawRecord
 
 log = logging.getLogger(__name__)
 
 MEASURED = ("joints", "lvdt", "alpha", "beta", "phi")
+DRAIN_SLICE = 256  # raw records moved to the recorder per turn of the loop by the periodic drain
 
 
 @dataclasses.dataclass(frozen=True)
@@ -202,7 +203,7 @@ class CampaignRuntime:
         self.windows = {name: ChannelWindow(keep) for name in roles.measured()}
         self._by_source = {dc: name for name, dc in roles.measured().items()}
         self.events: list[HealthEvent] = []
-        self._raw: collections.deque[RawRecord | FrameBlock] = collections.deque()
+        self._raw = RawDrain()
         self._tasks: list[asyncio.Task[None]] = []
         self._queues: list[tuple[str, asyncio.Queue[Reading | ReadingBlock]]] = []
         self._posture = -1
@@ -282,51 +283,10 @@ class CampaignRuntime:
         self.rec.add("events", row)
         self.observers.event(row)
 
-    def _drain_once(self) -> None:
-        while self._raw:
-            r = self._raw.popleft()
-            table = f"raw/{r.kind}/{r.transport}"
-            if table not in self.rec.tables:
-                continue
-            if isinstance(r, FrameBlock):
-                blocks = [r]  # with the blocks of the same transport that follow it
-                while (
-                    self._raw
-                    and isinstance(self._raw[0], FrameBlock)
-                    and self._raw[0].transport == r.transport
-                ):
-                    blocks.append(self._raw.popleft())  # type: ignore[arg-type]
-                self.rec.add_block(table, _frame_columns(blocks))
-            elif r.kind == "can":
-                data = np.zeros(8, dtype=np.uint8)
-                data[: len(r.data)] = np.frombuffer(r.data[:8], dtype=np.uint8)
-                self.rec.add(
-                    table,
-                    {
-                        "t_clock": r.t_clock,
-                        "t_host": r.t_host,
-                        "stamp": r.stamp,
-                        "id": r.can_id,
-                        "flags": (2 if r.direction == "tx" else 0) | int(r.extended),
-                        "dlc": len(r.data),
-                        "data": data,
-                    },
-                )
-            else:
-                for k in range(0, max(len(r.data), 1), 64):
-                    chunk = r.data[k : k + 64]
-                    data = np.zeros(64, dtype=np.uint8)
-                    data[: len(chunk)] = np.frombuffer(chunk, dtype=np.uint8)
-                    self.rec.add(
-                        table,
-                        {
-                            "t_clock": r.t_clock,
-                            "t_host": r.t_host,
-                            "flags": 2 if r.direction == "tx" else 0,
-                            "length": len(chunk),
-                            "data": data,
-                        },
-                    )
+    def _drain_once(self, limit: int | None = None) -> bool:
+        """The raw records waiting (at most about `limit`) into the recorder; True if some are
+        left."""
+        return self._raw.drain(self.rec, limit)
 
     async def _drain_raw(self) -> None:
         """Every 50 ms of clock time: the raw records to the recorder, and the drivers' readings
@@ -334,9 +294,10 @@ class CampaignRuntime:
         runtime looks at no window (a pause, an intermediate identification)."""
         while True:
             await asyncio.sleep(0.05)
-            self._drain_once()
+            while self._drain_once(DRAIN_SLICE):
+                await asyncio.sleep(0)  # in slices: the loop turns in between
             self._take_readings()
-            self.rec.maybe_flush()
+            await self.rec.flush_when_due()
 
     # -- one posture ----------------------------------------------------------------------------
     def _send(self, q: Sequence[float], move: int, kind: str, *, clear_fault: bool = False) -> None:
@@ -564,7 +525,7 @@ class CampaignRuntime:
                     ]
                     kinds += self._frozen(stats)
             if not kinds:
-                self._record(move, stats, settle_s, attempt, "ok", valid=True)
+                await self._record(move, stats, settle_s, attempt, "ok", valid=True)
                 return True
             invented = {"Invalid": "Stale", "Frozen": "StuckValue"}
             fault_kinds = [invented.get(k.split(":")[0], k.split(":")[0]) for k in kinds]
@@ -582,7 +543,7 @@ class CampaignRuntime:
                 await self._retreat(move)
                 retreated = True
             if action == "skip":
-                self._record(move, stats, settle_s, attempt, f"skip:{detail}", valid=False)
+                await self._record(move, stats, settle_s, attempt, f"skip:{detail}", valid=False)
                 return False  # (after a retreat the next move begins with an approach)
             if action == "pause":
                 self.event("pause", "runtime", detail)
@@ -613,7 +574,7 @@ class CampaignRuntime:
                 return False
         return not self.servo.faults()
 
-    def _record(
+    async def _record(
         self,
         move: Move,
         stats: Mapping[str, ChannelStats],
@@ -644,8 +605,9 @@ class CampaignRuntime:
             row[m] = get(m).mean
             row[f"std_{m}"] = get(m).std
             row[f"count_{m}"] = get(m).count
-        self._drain_once()
-        self.rec.add_posture(row)
+        while self._drain_once(DRAIN_SLICE):
+            await asyncio.sleep(0)
+        await self.rec.add_posture_on_loop(row)
         if len(self.rows) < self.keep_rows:
             self.rows.append(row)
         self.progress.done += 1
@@ -718,25 +680,6 @@ class CampaignRuntime:
                 f"after the last posture: {detail}; the fault policy aborts the campaign "
                 "(data kept: resume with daq run --resume)"
             )
-
-
-def _frame_columns(blocks: Sequence[FrameBlock]) -> dict[str, np.ndarray]:
-    """The rows of `/raw/can/<transport>` of received blocks of frames, in order."""
-    sizes = [len(b) for b in blocks]
-
-    def each(name: str) -> np.ndarray:
-        parts = [getattr(b, name) for b in blocks]
-        return parts[0] if len(parts) == 1 else np.concatenate(parts)
-
-    return {
-        "t_clock": np.repeat([b.t_clock for b in blocks], sizes),
-        "t_host": np.repeat([b.t_host for b in blocks], sizes),
-        "stamp": each("stamps"),
-        "id": each("ids"),
-        "flags": each("extended").astype(np.uint8),
-        "dlc": each("dlc"),
-        "data": each("payload"),
-    }
 
 
 def _subscribe(driver: Any) -> asyncio.Queue[Any]:

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from calib import Geometry
+from daq import collector
 from daq.runfile import write_run
 from daq.safe_write import remove_if_same, write_text
 
@@ -293,7 +294,8 @@ async def serve(rig: Any, endpoints_path: Path, *, ready: asyncio.Event | None =
     if ready is not None:
         ready.set()
     try:
-        await run_forever(sim, hub, meter)
+        with collector.frozen():  # the rig is built: what exists now lives as long as it
+            await run_forever(sim, hub, meter)
     finally:
         await hub.close()
         meter.close()

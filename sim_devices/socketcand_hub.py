@@ -137,7 +137,14 @@ class SocketcandHub:
         log.info("socketcand hub on %s:%d", self.host, self.port)
 
     async def _accept(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        await _Client(self, reader, writer).serve()
+        """One client's connection. Cancelled (the loop ends while a client is connected, or in
+        its handshake), it closes and returns: Python 3.11's server callback calls
+        `task.exception()` on the handler's task, which raises for a cancelled task and was
+        logged as an "Exception in callback" error on every Ctrl-C at such a moment."""
+        try:
+            await _Client(self, reader, writer).serve()
+        except asyncio.CancelledError:
+            writer.close()
 
     def subscribe(self, ids: list[int] | None, handler: object) -> None:
         if ids is None:

@@ -3,11 +3,13 @@ every posture whose `add_posture` had returned is intact and readable as a run f
 
 from __future__ import annotations
 
+import asyncio
 import os
 import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -17,6 +19,7 @@ import pytest
 
 from daq.recorder import Column, Layout, Recorder, can_columns, event_columns
 from daq.runfile import read_run
+from drivers.stepped import SteppedLoop
 from tests.conftest import EXAMPLE
 
 NOMINAL = EXAMPLE.read_text()
@@ -145,3 +148,140 @@ def test_sigkill_keeps_every_completed_posture(tmp_path: Path, seed: int) -> Non
         assert run.measurements.lvdt[i] == row["lvdt"]
         assert run.valid[i] == row["valid"]
         assert run.measurements.joints[i].tolist() == list(row["joints"])  # type: ignore[call-overload]
+
+
+# -- on the event loop: the recorder holds the loop a column at a time --------------------------
+def can_rows(first: int, n: int) -> dict[str, object]:
+    ids = np.arange(first, first + n)
+    return {
+        "t_clock": ids * 1e-3,
+        "t_host": ids * 1e-3,
+        "stamp": 0.0,
+        "id": ids,
+        "flags": 0,
+        "dlc": 8,
+        "data": np.zeros((n, 8), dtype=np.uint8),
+    }
+
+
+async def test_stepwise_writes_let_the_loop_turn_and_keep_the_order(tmp_path: Path) -> None:
+    p = tmp_path / "run.h5"
+    rec = Recorder.create(p, layout())
+    turns = 0
+
+    async def ticker() -> None:
+        nonlocal turns
+        while True:
+            await asyncio.sleep(0)
+            turns += 1
+
+    tick = asyncio.create_task(ticker())
+    try:
+        rec.add_block("raw/can/bus", can_rows(0, 100))
+        writing = asyncio.create_task(rec.write_streams())
+        await asyncio.sleep(0)
+        await asyncio.sleep(0)  # the stepwise write is under way: its first columns are written
+        assert 0 < turns < len(can_columns())
+        rec.add_block("raw/can/bus", can_rows(100, 50))
+        rec.add_posture(posture_row(0))  # a whole flush in between writes the later rows
+        await writing
+        assert turns >= len(can_columns())  # the loop turned after every column
+        await rec.add_posture_on_loop(posture_row(1))
+    finally:
+        tick.cancel()
+        rec.close()
+    with h5py.File(p, "r") as f:
+        assert f["raw/can/bus/id"][()].tolist() == list(range(150))
+        assert {f[f"raw/can/bus/{c.name}"].shape[0] for c in can_columns()} == {150}
+    run = read_run(p)
+    assert run.measurements.lvdt.tolist() == [posture_row(i)["lvdt"] for i in range(2)]
+
+
+def fsync_threads(monkeypatch: pytest.MonkeyPatch) -> list[str]:
+    names: list[str] = []
+    real = os.fsync
+
+    def fsync(fd: int) -> None:
+        names.append(threading.current_thread().name)
+        real(fd)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    return names
+
+
+def test_a_posture_fsyncs_beside_a_real_time_loop_and_on_a_stepped_one(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    names = fsync_threads(monkeypatch)
+
+    async def one(path: Path) -> list[str]:
+        with Recorder.create(path, layout()) as rec:
+            names.clear()
+            await rec.add_posture_on_loop(posture_row(0))
+            assert len(read_run(path).measurements) == 1  # durable when it returned
+            return list(names)  # (close fsyncs once more, on the loop)
+
+    posture = asyncio.run(one(tmp_path / "real.h5"))
+    assert len(posture) == 1 and posture[0].startswith("recorder-fsync")
+    with asyncio.Runner(loop_factory=SteppedLoop) as runner:
+        posture = runner.run(one(tmp_path / "stepped.h5"))
+    assert posture == [threading.main_thread().name]  # a thread would let stepped time jump
+
+
+def test_a_posture_cut_short_between_its_columns_is_left_out(tmp_path: Path) -> None:
+    p = tmp_path / "run.h5"
+    with Recorder.create(p, layout()) as rec:
+        for i in range(3):
+            rec.add_posture(posture_row(i))
+    with h5py.File(p, "r+") as f:
+        for name in ("phi", "valid"):  # the required columns written last lack the third row
+            ds = f[f"postures/{name}"]
+            ds.resize((2, *ds.shape[1:]))
+    run = read_run(p)
+    assert len(run.measurements) == 2 and run.valid.tolist() == [False, True]
+
+
+ASYNC_WRITER = textwrap.dedent(
+    """
+    import asyncio, sys
+    from tests.test_recorder import can_rows, layout, posture_row
+    from daq.recorder import Recorder
+    async def main():
+        rec = Recorder.create(sys.argv[1], layout(), flush_interval_s=0.0)
+        for i in range(100000):
+            rec.add_block("raw/can/bus", can_rows(400 * i, 400))
+            await rec.flush_when_due()
+            await rec.add_posture_on_loop(posture_row(i))
+            print(i, flush=True)
+    asyncio.run(main())
+    """
+)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", range(6))
+def test_sigkill_during_stepwise_writes_keeps_every_completed_posture(
+    tmp_path: Path, seed: int
+) -> None:
+    p = tmp_path / "run.h5"
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
+    child = subprocess.Popen(
+        [sys.executable, "-c", ASYNC_WRITER, str(p)], stdout=subprocess.PIPE, text=True, env=env
+    )
+    assert child.stdout is not None
+    done = int(child.stdout.readline())  # the file exists and a posture is in it
+    time.sleep(float(np.random.default_rng(seed).uniform(0.05, 0.6)))  # a random point of its loop
+    child.send_signal(signal.SIGKILL)
+    child.wait(10)
+    for line in child.stdout.read().split():
+        done = int(line)
+    run = read_run(p)
+    n = len(run.measurements)
+    assert n >= done + 1  # every posture reported done is there (the next may be too)
+    for i in range(n):
+        assert run.measurements.lvdt[i] == posture_row(i)["lvdt"]
+    with h5py.File(p, "r", swmr=True, libver=("v110", "v114")) as f:
+        rows = min(f[f"raw/can/bus/{c.name}"].shape[0] for c in can_columns())
+        ids = f["raw/can/bus/id"][:rows]
+    assert rows >= 400 * (done + 1)  # every posture's frames were written before it
+    assert ids.tolist() == list(range(rows))  # the rows every column has are intact, in order
