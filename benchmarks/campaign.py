@@ -21,8 +21,8 @@ Two parts (`--part stepped|realtime|both`), each `daq run` as a child process
    daq/loop_lag.py), against the same monitor on an idle loop of this process (the floor of
    this machine), the CPU share of the process, and how long the loop was held by the
    recorder's flushes (Recorder._flush; its fsync at each posture waits in the recorder's own
-   thread on real time), its table writes (_Table.write, a table per turn of the loop between
-   flushes) and the runtime's drain
+   thread on real time), its table and column writes (_Table.write, _Table._put: a column per
+   turn of the loop between flushes) and the runtime's drain
    of raw records (CampaignRuntime._drain_once): both are timed in the child by wrapping them
    (two clock reads a call; `--no-trace` runs the plain command), and each of the monitor's
    largest lags is matched with the traced call that held the loop then.
@@ -89,6 +89,7 @@ def timed(cls, name, label):
     setattr(cls, name, wrapper)
 timed(daq.recorder.Recorder, "_flush", "recorder flush")
 timed(daq.recorder._Table, "write", "recorder table write")
+timed(daq.recorder._Table, "_put", "recorder column write")
 timed(daq.runtime.CampaignRuntime, "_drain_once", "runtime drain")
 def dump():
     with open(os.environ["HEXDAQ_BENCH_TRACE"], "w") as f:
@@ -519,8 +520,8 @@ def realtime(args: argparse.Namespace, work: Path, figs: Figures, backend: str =
     print(
         "   "
         + (
-            "python -m daq.cli (with Recorder._flush, _Table.write and CampaignRuntime._drain_once "
-            "timed) "
+            "python -m daq.cli (with Recorder._flush, _Table.write, _Table._put and "
+            "CampaignRuntime._drain_once timed) "
             if args.trace
             else "python -m daq.cli "
         )
@@ -535,6 +536,7 @@ def realtime(args: argparse.Namespace, work: Path, figs: Figures, backend: str =
     deadline = t_file + args.seconds
     while child.p.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
+    t_sigint = time.monotonic()
     at_sigint = child.mark("sigint")
     sched_sigint = thread_sched(child.p.pid)
     if child.p.poll() is None:
@@ -682,7 +684,8 @@ def realtime(args: argparse.Namespace, work: Path, figs: Figures, backend: str =
         + (" (30 s instead of 60 s to fit make bench in 10 minutes)" if args.seconds < 60 else "")
         + "; drivers, runtime and recorder"
         + (
-            "; Recorder._flush, _Table.write and CampaignRuntime._drain_once timed in the child"
+            "; Recorder._flush, _Table.write, _Table._put and CampaignRuntime._drain_once timed in "
+            "the child"
             if args.trace
             else ""
         )
@@ -724,6 +727,18 @@ def realtime(args: argparse.Namespace, work: Path, figs: Figures, backend: str =
         print(f"   daq run's stderr ({len(warnings)} lines besides progress), first lines:")
         for line in warnings[:8]:
             print("     ", line[:160])
+    held = [c for c in calls if c[0].startswith("recorder") and c[1] < t_sigint]
+    if held:
+        longest = max(held, key=lambda c: c[2])
+        figs.add(
+            f"{flabel}: the recorder's longest hold of the loop while recording",
+            1e3 * longest[2],
+            "ms",
+            how=how + "; Recorder._flush, _Table.write and _Table._put (a column) timed in the "
+            "child (monotonic clock, on the loop), until SIGINT (the close after it not counted)",
+            load=load,
+            note=f"{longest[0]}; {len(held)} calls, {sum(c[2] for c in held):.2f} s in all",
+        )
     if calls:
         report_calls(calls, lag)
     print(
