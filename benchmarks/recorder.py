@@ -10,9 +10,10 @@ plain h5py; building them is timed for neither.
   posture by `Recorder.add`, then `Recorder.add_posture` (write, flush, fsync), then `close`;
   `flush_interval_s` is set beyond the run, so that the only flushes are those at the posture
   boundaries, as in the baseline;
-- baseline: `h5py.File(path, "w", libver=("v110", "v114"))`, the same datasets with the same chunk
-  shape (1,024 rows) and no checksum, no SWMR; at each posture boundary every dataset resized
-  once and written from the arrays, `flush()` and `os.fsync` of the file, as the recorder does.
+- baseline: `h5py.File(path, "w", libver=("v110", "v114"), rdcc_nbytes=...)` (the recorder's
+  chunk cache), the same datasets with the same chunk shape (1,024 rows) and no checksum, no
+  SWMR; at each posture boundary every dataset resized once and written from the arrays,
+  `flush()` and `os.fsync` of the file, as the recorder does.
 
 Both timed the same way: --repeat (3) runs each, in turns, best wall time (perf_counter) and best
 CPU time (process_time), each into a new file in the same directory. Figures: rows and raw frames
@@ -36,6 +37,7 @@ import numpy as np
 from figures import Figures, add_json_argument, finish
 
 from daq.recorder import (
+    CHUNK_CACHE_BYTES,
     CHUNK_ROWS,
     Layout,
     Recorder,
@@ -141,7 +143,7 @@ def ours(path: Path, rows: list[dict[str, list[dict[str, Any]]]]) -> None:
 
 def plain(path: Path, data: list[dict[str, dict[str, np.ndarray]]]) -> None:
     cols = {"postures": required_posture_columns(), **TABLES}
-    with h5py.File(path, "w", libver=LIBVER) as f:
+    with h5py.File(path, "w", libver=LIBVER, rdcc_nbytes=CHUNK_CACHE_BYTES) as f:
         f.create_dataset("model/nominal", data="benchmark", dtype=h5py.string_dtype())
         ds = {}
         for table, columns in cols.items():

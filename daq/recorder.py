@@ -48,6 +48,11 @@ from drivers.stepped import stepped_loop
 log = logging.getLogger(__name__)
 
 CHUNK_ROWS = 1024
+# HDF5's chunk cache per dataset, set explicitly: the tables are only appended to, so one chunk
+# of the widest column (1024 rows of 64 serial bytes: 64 KiB) is all it needs. Left unset (h5py
+# then leaves the file access defaults alone), resident memory grew without bound, about 40 B
+# per raw CAN row written (measured with this h5py and HDF5; any explicit size kept it flat).
+CHUNK_CACHE_BYTES = 128 * 1024
 
 
 @dataclasses.dataclass(frozen=True)
@@ -227,7 +232,7 @@ class Recorder:
         """
         target = Path(os.path.realpath(path))
         tmp = temp_path_for(target)
-        f = h5py.File(tmp, "w", libver=LIBVER)
+        f = h5py.File(tmp, "w", libver=LIBVER, rdcc_nbytes=CHUNK_CACHE_BYTES)
         try:
             f.attrs["format"] = FORMAT
             f.attrs["format_version"] = FORMAT_VERSION

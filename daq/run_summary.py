@@ -75,7 +75,9 @@ class RunSummary:
     health: dict[str, int]  # the drivers' health events by kind (without Recovered)
     sessions: int
     clock_s: float
-    wall_s: float
+    wall_s: float  # from the rows' host times (on the stepped clock: those of a real-time run)
+    stepped: bool  # run on the stepped clock (its host times are not when rows were written)
+    clock_ratio: float  # clock seconds per wall second the last session achieved (nan: unknown)
     state: str | None
     open_for_writing: bool
     last_row_t_host: float | None  # host time of the last posture, runtime event or setpoint
@@ -287,11 +289,25 @@ def _not_daq_run(open_for_writing: bool, calibrations: tuple[Calibration, ...]) 
         sessions=0,
         clock_s=math.nan,
         wall_s=math.nan,
+        stepped=False,
+        clock_ratio=math.nan,
         state=None,
         open_for_writing=open_for_writing,
         last_row_t_host=None,
         calibrations=calibrations,
     )
+
+
+def _clock_of(f: h5py.File) -> tuple[bool, float]:
+    """Whether the run was on the stepped clock (its `wall_map`), and its `clock_ratio`; a
+    missing or unreadable attribute tells nothing (False, nan)."""
+    try:
+        stepped = bool(json.loads(f.attrs.get("wall_map", "{}")).get("stepped", False))
+    except (TypeError, ValueError, AttributeError):
+        stepped = False
+    ratio = f.attrs.get("clock_ratio", math.nan)
+    ratio = float(ratio) if isinstance(ratio, float | int | np.floating | np.integer) else math.nan
+    return stepped, ratio
 
 
 def _summary(path: Path) -> RunSummary:
@@ -306,6 +322,7 @@ def _summary(path: Path) -> RunSummary:
         planned = int(planned) if isinstance(planned, int | np.integer) else None
         state = f.attrs.get("state")
         state = state.decode("utf-8", "replace") if isinstance(state, bytes) else state
+        stepped, ratio = _clock_of(f)
         cols, n = _columns(
             f,
             "postures",
@@ -344,6 +361,8 @@ def _summary(path: Path) -> RunSummary:
         sessions=len(ev.starts),
         clock_s=clock_s,
         wall_s=wall_s,
+        stepped=stepped,
+        clock_ratio=ratio,
         state=state if isinstance(state, str) else None,
         open_for_writing=open_for_writing,
         last_row_t_host=max(hosts) if hosts else None,

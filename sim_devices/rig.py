@@ -68,6 +68,7 @@ MOVING_SOLVE = 0.1
 # m or rad: at rest the legs' effects are evaluated again when the pose has moved more than this
 # since they were (`SimRig._leg_offsets`)
 LEG_POSE_TOL = 1e-9
+METER_LINES_KEPT = 10_000  # meter lines remembered with their byte counts (for tests to read)
 
 
 class FramePort(Protocol):
@@ -149,9 +150,10 @@ class SimRig:
     ("dropped", key), ("silent", key) and ("duplicated", key) by sequence key (enc0..enc5, rot,
     adc, servo0..servo5), meter lines written, ("meter", "ok" | "garbled" | "partial"), servo
     targets refused outside the stroke, ("stroke", servoK), and overtravels by limit,
-    ("overtravel", name) (names in `sim_devices.limits`); `meter_lines` the lines on the present
-    pty, each with the byte count at its end; `overtravels` every overtravel as (rig time, limit
-    name, true pose (6,) where the axes stopped).
+    ("overtravel", name) (names in `sim_devices.limits`); `meter_lines` the last METER_LINES_KEPT
+    lines on the present pty, each with the byte count at its end (a long run stays flat);
+    `overtravels` every overtravel as (rig time, limit name, true pose (6,) where the axes
+    stopped).
     """
 
     CATCH_UP = 20  # ticks simulated at most before other tasks get a turn
@@ -229,7 +231,9 @@ class SimRig:
         self.frames_sent = 0
         self.commands_received = 0
         # lines on the present pty: (bytes written up to the end of the line, what it was)
-        self.meter_lines: list[tuple[int, str]] = []
+        self.meter_lines: collections.deque[tuple[int, str]] = collections.deque(
+            maxlen=METER_LINES_KEPT
+        )
         self.skipped = 0.0
         self._warned_at = -math.inf
         self.truth_log: dict[int, tuple[np.ndarray, float, tuple[float, float, float]]] | None
@@ -548,7 +552,7 @@ class SimRig:
             return
         if not self.meter.connected:
             self.meter.open()
-            self.meter_lines = []
+            self.meter_lines.clear()
             self._yield_io = True
         line, kind = self._meter_line()
         if self.meter.write(line):

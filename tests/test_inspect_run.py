@@ -93,8 +93,10 @@ def test_inspect_a_run_being_written_and_after_sigkill(tmp_path: Path) -> None:
     assert "state: running (open for writing" in after.out
     # one session, from its start at clock 0 to its last posture, event or setpoint sent
     last = max(t[k].max() for k in ("postures/t_clock", "events/t_clock", "trajectory/t_clock"))
-    assert line(after.out, "  duration: ").startswith(f"  duration: {last:.1f} s on the clock, ")
-    assert line(after.out, "  duration: ").endswith("(1 session)")
+    # on the stepped clock, whose host times are those of a real-time run: a killed writer
+    # recorded no achieved clock ratio, so no wall time is told
+    stepped = f"  duration: {last:.1f} s on the stepped clock (1 session)"
+    assert line(after.out, "  duration: ") == stepped
 
 
 def _finished_with_faults(d: Path) -> Path:
@@ -143,6 +145,14 @@ def test_inspect_a_finished_run_with_faults(tmp_path: Path) -> None:
     assert line(r.out, "  health events of the drivers: ").count(",") == len(health) - 1
     assert f"SequenceGap {health['SequenceGap']}" in line(r.out, "  health events")
     assert line(r.out, "  state: ") == "  state: complete"
+    # the wall time a stepped run took: its clock time over the clock ratio it recorded
+    m = re.fullmatch(
+        r"  duration: ([\d.]+) s on the stepped clock, ([\d.]+) s of wall time \(1 session\)",
+        line(r.out, "  duration: "),
+    )
+    assert m, r.out
+    ratio = float(t["attrs"]["clock_ratio"])
+    assert ratio > 1 and abs(float(m[2]) - float(m[1]) / ratio) < 0.06 + 0.01 * float(m[2])
     # a truncated copy is bad input: one line, exit status 2
     cut = tmp_path / "cut.h5"
     data = run.read_bytes()

@@ -266,22 +266,67 @@ def test_sigkill_during_stepwise_writes_keeps_every_completed_posture(
     p = tmp_path / "run.h5"
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
     child = subprocess.Popen(
-        [sys.executable, "-c", ASYNC_WRITER, str(p)], stdout=subprocess.PIPE, text=True, env=env
+        [sys.executable, "-c", ASYNC_WRITER, str(p)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
     )
-    assert child.stdout is not None
-    done = int(child.stdout.readline())  # the file exists and a posture is in it
-    time.sleep(float(np.random.default_rng(seed).uniform(0.05, 0.6)))  # a random point of its loop
+    assert child.stdout is not None and child.stderr is not None
+    first = child.stdout.readline()  # the file exists and a posture is in it
+    pause = float(np.random.default_rng(seed).uniform(0.05, 0.6))  # a random point of its loop
+    time.sleep(pause)
     child.send_signal(signal.SIGKILL)
     child.wait(10)
-    for line in child.stdout.read().split():
-        done = int(line)
+    lines = [first, *child.stdout.read().split()]
+    assert first.strip(), f"the writer printed nothing: {child.stderr.read()}"
+    done = int(lines[-1])
     run = read_run(p)
     n = len(run.measurements)
-    assert n >= done + 1  # every posture reported done is there (the next may be too)
+    seen = f"killed {pause:.2f} s after the first posture, {done + 1} reported, {n} in the file"
+    assert n >= done + 1, seen  # every posture reported done is there (the next may be too)
     for i in range(n):
-        assert run.measurements.lvdt[i] == posture_row(i)["lvdt"]
+        assert run.measurements.lvdt[i] == posture_row(i)["lvdt"], seen
     with h5py.File(p, "r", swmr=True, libver=("v110", "v114")) as f:
-        rows = min(f[f"raw/can/bus/{c.name}"].shape[0] for c in can_columns())
+        shapes = [f[f"raw/can/bus/{c.name}"].shape[0] for c in can_columns()]
+        rows = min(shapes)
         ids = f["raw/can/bus/id"][:rows]
-    assert rows >= 400 * (done + 1)  # every posture's frames were written before it
-    assert ids.tolist() == list(range(rows))  # the rows every column has are intact, in order
+    assert rows >= 400 * (done + 1), (seen, shapes)  # every posture's frames came before it
+    assert ids.tolist() == list(range(rows)), (seen, shapes)  # intact, in order
+
+
+MEMORY = textwrap.dedent(
+    """
+    import sys, numpy as np
+    from tests.test_recorder import can_rows, layout, posture_row
+    from daq.recorder import Recorder
+    def rss_kib():
+        with open("/proc/self/status") as f:
+            return next(int(line.split()[1]) for line in f if line.startswith("VmRSS"))
+    rec = Recorder.create(sys.argv[1], layout())
+    seen = []
+    for i in range(500):
+        rec.add_block("raw/can/bus", can_rows(2000 * i, 2000))
+        rec.add_posture(posture_row(i))
+        if i % 100 == 99:
+            seen.append(rss_kib())
+    rec.close()
+    print(*seen)
+    """
+)
+
+
+@pytest.mark.slow
+def test_resident_memory_stays_flat_while_a_million_rows_are_appended(tmp_path: Path) -> None:
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
+    r = subprocess.run(
+        [sys.executable, "-c", MEMORY, str(tmp_path / "run.h5")],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    rss = [int(x) for x in r.stdout.split()]  # KiB after 200,000 rows, 400,000, ... 1,000,000
+    # with no chunk cache set on the file it grew about 40 B a row: 31 MiB over these 800,000 rows
+    assert rss[-1] - rss[0] < 4 * 1024, rss

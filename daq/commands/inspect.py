@@ -100,15 +100,24 @@ def _print_run(s: Any, path: Path) -> None:
         print(f"  health events of the drivers: {_counts(s.health)}")
     sessions = f"{s.sessions} session" + ("s: resumed" if s.sessions > 1 else "")
     clock, wall = _seconds(s.clock_s), _seconds(s.wall_s)
-    print(f"  duration: {clock} on the clock, {wall} of wall time ({sessions})")
+    if not s.stepped:
+        print(f"  duration: {clock} on the clock, {wall} of wall time ({sessions})")
+    elif s.sessions == 1 and s.clock_ratio > 0:  # the host times are those of a real-time run
+        wall = _seconds(s.clock_s / s.clock_ratio)
+        print(f"  duration: {clock} on the stepped clock, {wall} of wall time ({sessions})")
+    else:
+        print(f"  duration: {clock} on the stepped clock ({sessions})")
     state = shown(s.state) if s.state is not None else "? (no state attribute)"
     if s.open_for_writing:
         state += " (open for writing: being written, or its writer was killed)"
     elif s.state == "stopped":
         state += f" (continue with: daq run --resume {shown(path)})"
-    if s.last_row_t_host is not None and s.state != "complete":
-        ago = time.time() - s.last_row_t_host
-        state += f"; last row written {_utc(s.last_row_t_host)} ({_seconds(max(ago, 0.0))} ago)"
+    # when the last row was written: its host time, or on the stepped clock (whose host times
+    # are those of a real-time run) the file's modification time
+    last = path.stat().st_mtime if s.stepped else s.last_row_t_host
+    if last is not None and s.state != "complete":
+        ago = time.time() - last
+        state += f"; last row written {_utc(last)} ({_seconds(max(ago, 0.0))} ago)"
     print(f"  state: {state}")
 
 
