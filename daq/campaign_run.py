@@ -454,13 +454,16 @@ def recorded_plan(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def _recorded_plan(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     with h5py.File(path, "r", swmr=True, libver=("v110", "v114")) as f:
         try:
-            return (
-                f["plan/postures/pose"][()],
-                f["plan/setpoints/move"][()],
-                f["plan/setpoints/sliders"][()],
+            pose, move, sliders = (
+                f["plan/postures/pose"],
+                f["plan/setpoints/move"],
+                f["plan/setpoints/sliders"],
             )
         except KeyError:
             raise InputError(str(path), "/plan", "missing: not a run file of daq run") from None
+        # the rows every column has (a writer killed between two columns' writes)
+        n = min(move.shape[0], sliders.shape[0])
+        return pose[()], move[:n], sliders[:n]
 
 
 def recorded_text(path: Path, key: str) -> str:

@@ -16,6 +16,7 @@ records mean.
 from __future__ import annotations
 
 import collections
+import math
 from collections.abc import Iterable, Sequence
 from typing import Any
 
@@ -41,8 +42,8 @@ class RawDrain:
         """Move waiting records (at most about `limit`; a run of one transport's frames is taken
         whole up to it) into `rec`'s buffers, in order; True if some are left."""
         q, taken = self.records, 0
-        cap = limit if limit is not None else -1
-        while q and taken != cap:
+        cap = limit if limit is not None else math.inf
+        while q and taken < cap:
             r = q.popleft()
             taken += 1
             table = f"raw/{r.kind}/{r.transport}"
@@ -58,7 +59,7 @@ class RawDrain:
                 run = [r]  # with the single frames of the same transport that follow it
                 while (
                     q
-                    and taken != cap
+                    and taken < cap
                     and type(q[0]) is RawRecord
                     and q[0].kind == "can"
                     and q[0].transport == r.transport

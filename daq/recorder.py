@@ -109,6 +109,7 @@ class _Table:
         self.n = int(self.ds[self.columns[0].name].shape[0]) if self.columns else 0
         self.pending: list[Mapping[str, Any]] = []
         self.parts: list[dict[str, np.ndarray]] = []  # encoded columns, in the order added
+        self._open: _Take | None = None  # the take whose columns are being written
 
     @staticmethod
     def create(group: h5py.Group, columns: Sequence[Column]) -> None:
@@ -151,9 +152,11 @@ class _Table:
                 {c.name: _encode([r[c.name] for r in rows], c.h5dtype()) for c in self.columns}
             )
 
-    def _take(self) -> tuple[int, dict[str, np.ndarray]] | None:
-        """The buffered rows as columns, with the rows they take reserved at the table's end:
-        (first row, columns); None when nothing is buffered."""
+    def _take(self) -> _Take | None:
+        """The buffered rows as columns, their rows reserved at the table's end, after a take
+        still under way is finished (so that one take at most is ever part-written, and it is
+        the table's last rows); None when nothing is buffered."""
+        self.finish()
         self._encode_pending()
         parts, self.parts = self.parts, []
         if not parts:
@@ -162,39 +165,62 @@ class _Table:
         for c in self.columns:
             chunks = [p[c.name] for p in parts]
             columns[c.name] = chunks[0] if len(chunks) == 1 else np.concatenate(chunks)
-        start = self.n
+        take = _Take(self.n, columns, [c.name for c in self.columns])
         self.n += len(columns[self.columns[0].name])
-        return start, columns
+        self._open = take
+        return take
 
-    def _put(self, c: Column, start: int, data: np.ndarray) -> None:
-        ds = self.ds[c.name]
-        end = start + len(data)
-        if ds.shape[0] < end:  # (a write reserved after this one may have grown it already)
-            ds.resize((end, *c.shape))
-        ds[start:end] = data
+    def _put(self, take: _Take) -> None:
+        """Write the take's next column."""
+        name = take.owed[0]
+        data = take.columns[name]
+        ds = self.ds[name]
+        end = take.start + len(data)
+        if ds.shape[0] < end:
+            ds.resize((end, *ds.shape[1:]))
+        ds[take.start : end] = data
+        take.owed.pop(0)  # (after the write: a column that failed is still owed)
+        if not take.owed and self._open is take:
+            self._open = None
+
+    def finish(self) -> None:
+        """Write the columns a take under way still owes (one whose writer was paused, cut short
+        by a cancellation, or failed part-way)."""
+        take = self._open
+        while take is not None and take.owed:
+            self._put(take)
 
     def write(self) -> int:
-        """Write the buffered rows; returns how many were written."""
-        taken = self._take()
-        if taken is None:
+        """Write the buffered rows (and what a take under way owes); returns how many rows were
+        taken."""
+        take = self._take()
+        if take is None:
             return 0
-        start, columns = taken
-        for c in self.columns:
-            self._put(c, start, columns[c.name])
-        return self.n - start
+        while take.owed:
+            self._put(take)
+        return self.n - take.start
 
     def write_steps(self) -> Iterator[None]:
         """`write` a column at a time, pausing after each (a generator: the caller turns the
-        loop in between). Rows buffered meanwhile are written by a later write, after these:
-        their rows are reserved at once. A reader may meanwhile see the table's columns at
-        different lengths, as after a crash: readers take the rows every column has."""
-        taken = self._take()
-        if taken is None:
+        loop in between). Whatever writes this table meanwhile finishes the columns this take
+        still owes first (`finish`); so does the next write when this one is abandoned. A
+        reader may meanwhile see the table's columns at different lengths, as after a crash:
+        readers take the rows every column has, all of them written."""
+        take = self._take()
+        if take is None:
             return
-        start, columns = taken
-        for c in self.columns:
-            self._put(c, start, columns[c.name])
+        while take.owed:
+            self._put(take)
             yield
+
+
+@dataclasses.dataclass
+class _Take:
+    """Rows taken from a table's buffer, reserved from row `start`, and the columns still owed."""
+
+    start: int
+    columns: dict[str, np.ndarray]
+    owed: list[str]
 
 
 class Recorder:

@@ -917,11 +917,6 @@ _REPORT_EXTRAS: list[tuple[str, Setup, tuple[str, ...]]] = [
     ("events-as-dataset", edit_run(replace_dataset("events", np.zeros(3))), ("/events",)),
     ("events-kind-missing", edit_run(_events(kind=None)), ("/events/kind", "missing")),
     (
-        "events-columns-of-different-lengths",
-        edit_run(_events(t_clock=np.zeros(5))),
-        ("/events", "different lengths"),
-    ),
-    (
         "events-t_clock-as-strings",
         edit_run(_events(t_clock=np.array([b"0", b"1"]))),
         ("/events/t_clock", "numbers"),

@@ -152,7 +152,8 @@ def test_inspect_a_finished_run_with_faults(tmp_path: Path) -> None:
     )
     assert m, r.out
     ratio = float(t["attrs"]["clock_ratio"])
-    assert ratio > 1 and abs(float(m[2]) - float(m[1]) / ratio) < 0.06 + 0.01 * float(m[2])
+    # (both printed to 0.1 s: the clock time's rounding divided by the ratio, and the wall's own)
+    assert ratio > 1 and abs(float(m[2]) - float(m[1]) / ratio) <= 0.05 + 0.05 / ratio + 1e-9
     # a truncated copy is bad input: one line, exit status 2
     cut = tmp_path / "cut.h5"
     data = run.read_bytes()

@@ -4,6 +4,7 @@ every posture whose `add_posture` had returned is intact and readable as a run f
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
 import signal
 import subprocess
@@ -18,6 +19,7 @@ import numpy as np
 import pytest
 
 from daq.recorder import Column, Layout, Recorder, can_columns, event_columns
+from daq.report.data import read_extras
 from daq.runfile import read_run
 from drivers.stepped import SteppedLoop
 from tests.conftest import EXAMPLE
@@ -36,6 +38,7 @@ def posture_row(i: int) -> dict[str, object]:
         "phi": v * 2e-3,
         "valid": i % 3 != 0,
         "plan_index": i,
+        "t_clock": v,
     }
 
 
@@ -43,7 +46,7 @@ def layout() -> Layout:
     return Layout(
         strings={"model/nominal": NOMINAL, "campaign": "[campaign]\nname = 't'\n"},
         arrays={"plan/pose": np.zeros((5, 6))},
-        posture_columns=[Column("plan_index", "i8")],
+        posture_columns=[Column("plan_index", "i8"), Column("t_clock", "f8", (), "s")],
         tables={"events": event_columns(), "raw/can/bus": can_columns()},
     )
 
@@ -171,30 +174,63 @@ async def test_stepwise_writes_let_the_loop_turn_and_keep_the_order(tmp_path: Pa
 
     async def ticker() -> None:
         nonlocal turns
-        while True:
-            await asyncio.sleep(0)
+        while True:  # one count per turn of the loop it gets
             turns += 1
+            await asyncio.sleep(0)
+
+    def table(name: str) -> np.ndarray:
+        return rec.tables["raw/can/bus"].ds[name][()]
 
     tick = asyncio.create_task(ticker())
     try:
+        # alone, the loop turns after every column
         rec.add_block("raw/can/bus", can_rows(0, 100))
+        await rec.write_streams()
+        assert turns >= len(can_columns())
+        # a whole flush while a stepwise write is under way finishes its columns first: what
+        # it makes durable has every row in every column, in order
+        rec.add_block("raw/can/bus", can_rows(100, 100))
         writing = asyncio.create_task(rec.write_streams())
         await asyncio.sleep(0)
-        await asyncio.sleep(0)  # the stepwise write is under way: its first columns are written
-        assert 0 < turns < len(can_columns())
-        rec.add_block("raw/can/bus", can_rows(100, 50))
-        rec.add_posture(posture_row(0))  # a whole flush in between writes the later rows
+        await asyncio.sleep(0)  # under way: some columns written, not all
+        assert len(table("t_clock")) == 200 and len(table("dlc")) == 100
+        rec.add_block("raw/can/bus", can_rows(200, 50))
+        rec.add_posture(posture_row(0))
+        assert table("id").tolist() == list(range(250))
+        assert table("t_clock").tolist() == list(np.arange(250) * 1e-3)
         await writing
-        assert turns >= len(can_columns())  # the loop turned after every column
+        # a stepwise write cut short (cancelled) is finished by the next write, or by close
+        rec.add_block("raw/can/bus", can_rows(250, 50))
+        cut = asyncio.create_task(rec.write_streams())
+        await asyncio.sleep(0)
+        cut.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await cut
         await rec.add_posture_on_loop(posture_row(1))
     finally:
         tick.cancel()
         rec.close()
     with h5py.File(p, "r") as f:
-        assert f["raw/can/bus/id"][()].tolist() == list(range(150))
-        assert {f[f"raw/can/bus/{c.name}"].shape[0] for c in can_columns()} == {150}
+        assert f["raw/can/bus/id"][()].tolist() == list(range(300))
+        assert f["raw/can/bus/t_clock"][()].tolist() == list(np.arange(300) * 1e-3)
+        assert {f[f"raw/can/bus/{c.name}"].shape[0] for c in can_columns()} == {300}
     run = read_run(p)
     assert run.measurements.lvdt.tolist() == [posture_row(i)["lvdt"] for i in range(2)]
+
+
+async def test_a_stepwise_write_cancelled_half_way_is_finished_at_close(tmp_path: Path) -> None:
+    p = tmp_path / "run.h5"
+    with Recorder.create(p, layout()) as rec:
+        rec.add_block("raw/can/bus", can_rows(0, 80))
+        cut = asyncio.create_task(rec.write_streams())
+        await asyncio.sleep(0)
+        await asyncio.sleep(0)
+        cut.cancel()  # as runtime.stop() cancels the periodic drain
+        with contextlib.suppress(asyncio.CancelledError):
+            await cut
+    with h5py.File(p, "r") as f:
+        assert f["raw/can/bus/id"][()].tolist() == list(range(80))
+        assert {f[f"raw/can/bus/{c.name}"].shape[0] for c in can_columns()} == {80}
 
 
 def fsync_threads(monkeypatch: pytest.MonkeyPatch) -> list[str]:
@@ -232,13 +268,29 @@ def test_a_posture_cut_short_between_its_columns_is_left_out(tmp_path: Path) -> 
     p = tmp_path / "run.h5"
     with Recorder.create(p, layout()) as rec:
         for i in range(3):
+            rec.add(
+                "events",
+                {
+                    "t_clock": i,
+                    "t_host": i,
+                    "kind": "start",
+                    "source": "runtime",
+                    "posture": i,
+                    "detail": "",
+                },
+            )
             rec.add_posture(posture_row(i))
     with h5py.File(p, "r+") as f:
         for name in ("phi", "valid"):  # the required columns written last lack the third row
             ds = f[f"postures/{name}"]
             ds.resize((2, *ds.shape[1:]))
+        f["events/detail"].resize((1,))  # an events row cut short in the same way
     run = read_run(p)
     assert len(run.measurements) == 2 and run.valid.tolist() == [False, True]
+    # the report's reader of the further columns (written before the required ones) agrees
+    extras = read_extras(p, len(run.valid))
+    assert extras.columns["t_clock"].tolist() == [0.0, 1.0]
+    assert extras.events is not None and extras.events.t_clock.tolist() == [0.0]  # every column
 
 
 ASYNC_WRITER = textwrap.dedent(

@@ -98,9 +98,10 @@ def _numbers(
     rows: int | None,
     tail: tuple[int, ...],
     limit: int | None = None,
+    spare: int = 0,
 ) -> np.ndarray | None:
-    """A numeric dataset of `rows` rows (any count when None) and trailing shape `tail`, as
-    floats; None when absent."""
+    """A numeric dataset of `rows` rows (any count when None; up to `spare` more, left out) and
+    trailing shape `tail`, as floats; None when absent."""
     ds = _member(parent, name, path, key)
     if ds is None:
         return None
@@ -109,25 +110,34 @@ def _numbers(
     want = f"({'N' if rows is None else rows}{''.join(f', {n}' for n in tail)})"
     if len(ds.shape) != 1 + len(tail) or tuple(ds.shape[1:]) != tail:
         raise InputError(str(path), key, f"has shape {ds.shape}, expected {want}")
-    if rows is not None and ds.shape[0] != rows:
+    if rows is not None and not rows <= ds.shape[0] <= rows + spare:
         raise InputError(str(path), key, f"has {ds.shape[0]} rows, expected {rows}")
     if ds.dtype.kind not in "fiu":
         raise InputError(str(path), key, "must be numbers")
-    return _read(ds, path, key, limit).astype(float)
+    return _read(ds, path, key, rows if spare else limit).astype(float)
 
 
 def _strings(
-    parent: h5py.Group, name: str, path: Path, key: str, rows: int | None, limit: int | None = None
+    parent: h5py.Group,
+    name: str,
+    path: Path,
+    key: str,
+    rows: int | None,
+    limit: int | None = None,
+    spare: int = 0,
 ) -> tuple[str, ...] | None:
-    """A 1-D dataset of fixed-length byte strings (what daq run writes), decoded as UTF-8."""
+    """A 1-D dataset of fixed-length byte strings (what daq run writes), decoded as UTF-8; of
+    `rows` rows (up to `spare` more, left out) when given."""
     ds = _member(parent, name, path, key)
     if ds is None:
         return None
     if not isinstance(ds, h5py.Dataset) or len(ds.shape) != 1 or ds.dtype.kind != "S":
         raise InputError(str(path), key, "must be a 1-D dataset of fixed-length strings")
-    if rows is not None and ds.shape[0] != rows:
+    if rows is not None and not rows <= ds.shape[0] <= rows + spare:
         raise InputError(str(path), key, f"has {ds.shape[0]} rows, expected {rows}")
-    return tuple(b.decode("utf-8", "replace") for b in _read(ds, path, key, limit))
+    return tuple(
+        b.decode("utf-8", "replace") for b in _read(ds, path, key, rows if spare else limit)
+    )
 
 
 def _events(f: h5py.File, path: Path) -> Events | None:
@@ -144,12 +154,12 @@ def _events(f: h5py.File, path: Path) -> Events | None:
         if not isinstance(ds, h5py.Dataset) or len(ds.shape) != 1:
             raise InputError(str(path), f"/events/{name}", "must be a 1-D dataset")
         sizes[name] = ds.shape[0]
-    if len(set(sizes.values())) != 1:
-        raise InputError(str(path), "/events", f"columns of different lengths: {sizes}")
-    total = sizes["t_clock"]
+    # the rows every column has: a writer killed between two columns' writes (a column per turn
+    # of its loop) leaves the later ones shorter
+    total = min(sizes.values())
     n = min(total, MAX_EVENTS)
-    cols = {k: _numbers(grp, k, path, f"/events/{k}", total, (), n) for k in EVENT_NUMBERS}
-    text = {k: _strings(grp, k, path, f"/events/{k}", total, n) for k in EVENT_TEXT}
+    cols = {k: _numbers(grp, k, path, f"/events/{k}", None, (), n) for k in EVENT_NUMBERS}
+    text = {k: _strings(grp, k, path, f"/events/{k}", None, n) for k in EVENT_TEXT}
     return Events(
         cols["t_clock"],  # type: ignore[arg-type]
         text["kind"],  # type: ignore[arg-type]
@@ -221,11 +231,13 @@ def _read_extras(path: Path, n_postures: int) -> RunExtras:
     with open_run_file(path) as f:
         grp = f["postures"]  # read_run has checked it is a group with N rows
         columns: dict[str, np.ndarray] = {}
+        # a posture whose write was cut short is in these columns, written before the required
+        # ones, and not in read_run's: one spare row is left out
         for name, tail in POSTURE_COLUMNS.items():
-            arr = _numbers(grp, name, path, f"/postures/{name}", n_postures, tail)
+            arr = _numbers(grp, name, path, f"/postures/{name}", n_postures, tail, spare=1)
             if arr is not None:
                 columns[name] = arr
-        quality = _strings(grp, "quality", path, "/postures/quality", n_postures)
+        quality = _strings(grp, "quality", path, "/postures/quality", n_postures, spare=1)
         events = _events(f, path)
         campaign = _scalar_text(f, "campaign", path)
         calibrations, latest = _calibrations(f, path)
