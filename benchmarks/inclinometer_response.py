@@ -9,7 +9,7 @@ computed from the same changed readings, as the paper's Table I is computed from
 it had. Printed: RMS after calibration (x, y, z in mm, phi in deg), one row per setting, as a
 Markdown table, with the solver's success. A comparable dual-axis servo inclinometer's data
 sheet gives +/-0.25 % of full-scale output and a non-linearity of 0.01 % of its range (0.006 deg
-on +/-30 deg); the settings go far beyond that on purpose. About 1 minute.
+on +/-30 deg); the settings go far beyond that on purpose. A few seconds.
 
 What this does not model: a response that changes with temperature or time (the simulator's
 `thermal_drift` has the zero's), or one that differs between campaigns.
