@@ -48,6 +48,11 @@ from drivers.stepped import stepped_loop
 log = logging.getLogger(__name__)
 
 CHUNK_ROWS = 1024
+# A posture's row is a chunk of its own, written once and never again: a chunk that is rewritten
+# as rows are appended to it (every later posture's write) can be torn by a SIGKILL in the
+# middle of that write (the kernel stops a multi-page write at a page when the process is
+# killed), and then fails its checksum with every completed posture in it.
+POSTURE_CHUNK_ROWS = 1
 # HDF5's chunk cache per dataset, set explicitly: the tables are only appended to, so one chunk
 # of the widest column (1024 rows of 64 serial bytes: 64 KiB) is all it needs. Left unset (h5py
 # then leaves the file access defaults alone), resident memory grew without bound, about 40 B
@@ -112,14 +117,14 @@ class _Table:
         self._open: _Take | None = None  # the take whose columns are being written
 
     @staticmethod
-    def create(group: h5py.Group, columns: Sequence[Column]) -> None:
+    def create(group: h5py.Group, columns: Sequence[Column], chunk_rows: int = CHUNK_ROWS) -> None:
         for c in columns:
             ds = group.create_dataset(
                 c.name,
                 shape=(0, *c.shape),
                 maxshape=(None, *c.shape),
                 dtype=c.h5dtype(),
-                chunks=(CHUNK_ROWS, *c.shape),
+                chunks=(chunk_rows, *c.shape),
                 fletcher32=True,
             )
             if c.units:
@@ -269,7 +274,9 @@ class Recorder:
             for key, arr in layout.arrays.items():
                 f.create_dataset(key, data=arr)
             _Table.create(
-                f.require_group("postures"), [*required_posture_columns(), *layout.posture_columns]
+                f.require_group("postures"),
+                [*required_posture_columns(), *layout.posture_columns],
+                POSTURE_CHUNK_ROWS,
             )
             for name, cols in layout.tables.items():
                 _Table.create(f.require_group(name), cols)

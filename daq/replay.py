@@ -48,6 +48,7 @@ from calib import InputError
 from daq.campaign_run import Outcome, execute
 from daq.hdf5_guard import call_with_deadline
 from daq.recorded_run import RecordedCampaign
+from daq.runfile import intact_rows
 from daq.safe_write import atomic_output
 from drivers.clock import Clock, ScaledClock
 from drivers.replay_transport import Recorded, ReplayCan, ReplaySerial
@@ -102,7 +103,9 @@ def _read_recording(path: Path, transports: dict[str, str]) -> Recording:
             # the rows every column has: a writer killed between two columns' writes (they are
             # written a column per turn of its loop) leaves the later ones shorter
             n = min((g[c].shape[0] for c in g), default=0)
-            cols = {c: g[c][:n] for c in g}
+            cols = {c: intact_rows(g[c], n) for c in g}  # (a torn last chunk left out)
+            n = min((len(v) for v in cols.values()), default=0)
+            cols = {c: v[:n] for c, v in cols.items()}
             if kind == "can" and "stamp" not in cols:
                 raise InputError(str(path), f"/{key}/stamp", "missing: frames without stamps")
             flags = cols.get("flags", np.zeros(len(cols["t_clock"]), dtype=np.uint8))

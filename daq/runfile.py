@@ -165,6 +165,24 @@ def _geometry(f: h5py.File, key: str, path: Path) -> Geometry:
         raise InputError(str(path), where, exc.message) from None
 
 
+def intact_rows(ds: h5py.Dataset, n: int) -> np.ndarray:
+    """The first `n` rows of a growing table's column, or those before the first chunk that
+    fails its checksum: the chunk a killed writer was rewriting as it appended rows to it can be
+    torn (the kernel stops a multi-page write at a page when the process is killed); what came
+    before it is intact."""
+    try:
+        return np.asarray(ds[:n])
+    except OSError:
+        step = ds.chunks[0] if ds.chunks else n
+        parts = []
+        for a in range(0, n, step):
+            try:
+                parts.append(np.asarray(ds[a : min(a + step, n)]))
+            except OSError:
+                break
+        return np.concatenate(parts) if parts else np.zeros((0, *ds.shape[1:]), ds.dtype)
+
+
 def open_run_file(path: Path) -> h5py.File:
     """An HDF5 run file opened for reading (as a SWMR reader when its writer still has it open
     or was killed); InputError for anything else."""

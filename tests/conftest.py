@@ -7,6 +7,13 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
+import signal
+
+# A test run started in the background of a non-interactive shell inherits SIGINT ignored, and
+# so would every command the tests start and interrupt: they test Ctrl-C, so it is restored.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
 from pathlib import Path
 
 import numpy as np
