@@ -314,6 +314,11 @@ class DriverBase:
                 self._health[r.channel].dropped_readings += 1
                 self._refused(q, "readings")
 
+    def readers_waiting(self) -> bool:
+        """Whether a task awaits a reading from one of this driver's queues (it is woken by
+        every reading published; the runtime takes its readings when it looks, and is not)."""
+        return any(getattr(q, "_getters", True) for q in self._readers)
+
     def _publish_block(self, block: ReadingBlock) -> None:
         """Publish valid readings of one channel taken together (`drivers.stream`): whole to the
         queues that take blocks, one by one to the others."""

@@ -134,9 +134,11 @@ class Recovered(HealthEvent):
 
 @dataclasses.dataclass(slots=True)
 class ReadingBlock:
-    """Many valid readings of one channel at once (status ok), received together: one clock and
-    wall time for all, and per reading its value, raw value and source time. `readings()` gives
-    them as `Reading`s, in order."""
+    """Many valid readings of one channel at once (status ok), and per reading its value, raw
+    value and source time. Received together, they have one clock and wall time (`t_clock`,
+    `t_host`); received at several times and handed over at once (a replay's run of batches,
+    `drivers.replay_transport`), each has its own (`clocks`, `hosts`) and `t_clock`, `t_host`
+    are the last one's. `readings()` gives them as `Reading`s, in order."""
 
     driver: str
     channel: str
@@ -148,6 +150,8 @@ class ReadingBlock:
     unit: str = ""
     bounds: tuple[float, float] | None = None  # no later than the earliest t_source, no earlier
     # than the latest (None: not known)
+    clocks: np.ndarray | None = None  # each reading's clock time (None: all t_clock)
+    hosts: np.ndarray | None = None  # each reading's wall time (None: all t_host)
 
     def __len__(self) -> int:
         return len(self.values)
@@ -168,11 +172,17 @@ class ReadingBlock:
         )
 
     def readings(self) -> list[Reading]:
+        n = len(self.values)
+        clocks = [self.t_clock] * n if self.clocks is None else self.clocks.tolist()
+        hosts = [self.t_host] * n if self.hosts is None else self.hosts.tolist()
         return [
-            Reading(
-                self.driver, self.channel, v, r, self.t_clock, self.t_host, True, "ok", t, self.unit
-            )
-            for v, r, t in zip(
-                self.values.tolist(), self.raws.tolist(), self.t_source.tolist(), strict=True
+            Reading(self.driver, self.channel, v, r, c, h, True, "ok", t, self.unit)
+            for v, r, t, c, h in zip(
+                self.values.tolist(),
+                self.raws.tolist(),
+                self.t_source.tolist(),
+                clocks,
+                hosts,
+                strict=True,
             )
         ]

@@ -14,6 +14,14 @@ seconds), from when `begin` is set (the replay sets it, and the clock, when its 
 so that setting up does not make the first records late). The drivers get the recorded clock
 and wall times either way.
 
+Runs. On a stepped loop, the batches due before anything else could run there (the loop's
+next timer, another player's next record: `_horizon`) are handed over at once, as one run,
+when nothing is waiting to run at the present instant and no task awaits a reading: nothing
+could look at the drivers between those batches, so they are taken as they would be one at a
+time (the same samples, states, readings with their own times, raw records), and the loop's
+time is then the last one's. A run the batch path cannot take whole goes batch by batch. On
+any other loop there are no runs.
+
 Silence: a gap between the records of a run on the stepped clock is a silence its transports
 heard (they were polled at every instant), and the replay hears it too; in a run recorded in
 real time a gap may be that host's own stall, which its drivers did not count against a device,
@@ -31,6 +39,7 @@ import asyncio
 import contextlib
 import dataclasses
 import logging
+import math
 from collections.abc import Iterable
 from typing import Any
 
@@ -40,7 +49,7 @@ import numpy as np
 from drivers.can_transport import MAX_STAMP_AGE, deliver, frame_record
 from drivers.clock import Clock, wall_map
 from drivers.frame_layout import payload_words
-from drivers.stepped import FixedWallMap, SteppedLoop, stepped_loop
+from drivers.stepped import FixedWallMap, SteppedClock, SteppedLoop, stepped_loop
 from drivers.stream import ChannelStream, evidence, resumes, take
 from drivers.tap import FrameBlock, RawRecord, Taps
 from drivers.transport import Subscribers, TransportHealth
@@ -103,6 +112,8 @@ class _Player:
         self._timer: asyncio.TimerHandle | None = None
         self._task: asyncio.Task[None] | None = None
         self.error: str | None = None
+        t = np.asarray(recorded.t_clock)
+        self._in_order = bool(np.all(t[1:] >= t[:-1]))  # (records of one time are then together)
 
     @property
     def what(self) -> str:
@@ -168,7 +179,7 @@ class _Player:
             at = self.clock.loop_time(self._next_time())  # type: ignore[attr-defined]
             if loop.time() + loop._clock_resolution >= at:
                 loop.advance_to(at)
-                stop = self._batch_end(self.delivered)
+                stop = self._run_end(self.delivered, self._batch_end(self.delivered), loop)
                 loop.call_soon(self._deliver, self.delivered, stop)
                 self.delivered = stop  # handed over: the next poll does not take them again
                 return stop
@@ -177,9 +188,37 @@ class _Player:
             self.heard = now if self.heard is None else max(self.heard, now)
         return 0
 
+    def _run_end(self, start: int, stop: int, loop: SteppedLoop) -> int:
+        """Where the records handed over at once from `start` end: the batch's end `stop` (a
+        player that delivers a run of batches at once extends it: `ReplayCan`)."""
+        return stop
+
+    def _horizon(self, loop: SteppedLoop) -> float:
+        """The loop's time of the first thing, other than this player's records, that could
+        happen: a timer, another player's next record (-inf with a poller that is not a
+        player's, or while the loop follows real time)."""
+        if loop.holds or loop.io_expected:
+            return -math.inf
+        h = math.inf
+        for handle in loop._scheduled:
+            if handle is not self._timer and not handle.cancelled():
+                h = min(h, handle.when())
+        for poll in loop.pollers:
+            other = getattr(poll, "__self__", None)
+            if other is self:
+                continue
+            if not isinstance(other, _Player):
+                return -math.inf
+            if other.delivered < len(other.recorded):
+                h = min(h, other.clock.loop_time(other._next_time()))  # type: ignore[attr-defined]
+        return h
+
     def _batch_end(self, start: int) -> int:
-        """The end of the batch that starts at `start`: every record of the same clock time."""
+        """The end of the batch that starts at `start`: every record of the same clock time (the
+        records are in the order of their times)."""
         t = self.recorded.t_clock
+        if self._in_order:
+            return int(t.searchsorted(t[start], side="right"))
         stop = start + 1
         while stop < len(t) and t[stop] == t[start]:
             stop += 1
@@ -190,12 +229,27 @@ class _Player:
         t_host = float(self.recorded.t_host[start])
         self.lateness.append(self.clock.now() - t_clock)
         self.last_rx = t_clock
-        self._hand(start, stop, t_clock, t_host)
-        self.heard = t_clock
-        if stop >= len(self.recorded):
+        end = self._hand(start, stop, t_clock, t_host)
+        if end < stop:  # a run refused: its first batch went, the rest wait for their times
+            self.delivered = end
+        last = float(self.recorded.t_clock[end - 1])
+        if last != t_clock and self._stepped is not None:
+            # a run of batches: each was delivered as at its own time, the loop's time is now
+            # the last one's (nothing else was due before it: `ReplayCan._run_end`)
+            later = self.recorded.t_clock[self._batch_starts(start, end)[1:]]
+            self.lateness.extend((self.clock.reading_at(later) - later).tolist())  # type: ignore[attr-defined]
+            self._stepped.advance_to(self.clock.loop_time(last))  # type: ignore[attr-defined]
+            self.last_rx = last
+        self.heard = self.last_rx
+        if end >= len(self.recorded):
             self.done.set()
         elif self._stepped is not None:
             self._arm()
+
+    def _batch_starts(self, start: int, stop: int) -> np.ndarray:
+        """The first record of every batch in [start, stop)."""
+        t = self.recorded.t_clock[start:stop]
+        return start + np.concatenate(([0], np.flatnonzero(t[1:] != t[:-1]) + 1))
 
     # -- on any other loop: a task that sleeps until each record's time --------------------------
     async def _feed(self) -> None:
@@ -213,7 +267,9 @@ class _Player:
             self._deliver(start, stop)
             start = stop
 
-    def _hand(self, start: int, stop: int, t_clock: float, t_host: float) -> None:
+    def _hand(self, start: int, stop: int, t_clock: float, t_host: float) -> int:
+        """Records [start, stop) to the subscribers and the taps; returns where it got to
+        (`stop`, or the end of the first batch of a run it could not take whole)."""
         raise NotImplementedError
 
 
@@ -227,7 +283,9 @@ class ReplayCan(_Player):
     Its records go to the drivers a batch (the records of one clock time) at a time through
     `StreamBatches` (`drivers.stream`) when every driver's state allows it, else frame by frame
     through `on_frame`: the same readings, counters and health events either way; `batched`
-    counts the frames that went the batch way."""
+    counts the frames that went the batch way. On a stepped loop the batches due before anything
+    else could run go as one run (`_run_end`; `runs` counts them), which the loop then does not
+    turn for one by one."""
 
     kind = "can"
 
@@ -235,15 +293,45 @@ class ReplayCan(_Player):
         super().__init__(name, recorded, clock)
         self._batches: StreamBatches | None = None
         self.batched = 0
+        self.runs = 0  # runs of several batches taken whole at once (`_run_end`)
+        self._no_runs_before = 0  # after a run refused: batch by batch up to where it would end
 
-    def _hand(self, start: int, stop: int, t_clock: float, t_host: float) -> None:
+    def _layout(self) -> StreamBatches:
+        if self._batches is None or self._batches.version != self.subscribers.version:
+            self._batches = StreamBatches.of(self.name, self.recorded, self.subscribers, self.clock)
+        return self._batches
+
+    def _run_end(self, start: int, stop: int, loop: SteppedLoop) -> int:
+        """A run of batches handed over at once: every batch from `start` on due before
+        anything else could happen on the loop (`_horizon`), when the batch path can take them
+        (`StreamBatches.run_end`). The drivers then get the same samples, states and readings
+        as batch by batch, and nothing that could look at them runs in between."""
+        batches = self._layout()
+        if start < self._no_runs_before:
+            return stop
+        if not self._in_order or not batches.active or batches.loop_times is None or loop._ready:  # type: ignore[attr-defined]
+            return stop  # (something handed to the loop already runs at this instant)
+        for d, _, _ in batches.drivers:
+            waiting = getattr(d, "readers_waiting", None)
+            if not callable(waiting) or waiting():
+                return stop  # a task woken by a reading would run between the batches
+        return batches.run_end(start, stop, self._horizon(loop))
+
+    def _hand(self, start: int, stop: int, t_clock: float, t_host: float) -> int:
         r = self.recorded
         assert r.ids is not None and r.stamps is not None and r.extended is not None
-        if self._batches is None or self._batches.version != self.subscribers.version:
-            self._batches = StreamBatches.of(self.name, r, self.subscribers, self.clock)
-        if self._batches.deliver(self.taps, start, stop, t_clock, t_host):
+        batches = self._layout()
+        first = self._batch_end(start)
+        if batches.deliver(self.taps, start, stop, t_clock, t_host):
             self.batched += stop - start
-            return
+            self.runs += first < stop
+            return stop
+        if first < stop:  # a run not taken whole: its first batch alone, the rest one by one
+            self._no_runs_before = stop
+            stop = first
+            if batches.deliver(self.taps, start, stop, t_clock, t_host):
+                self.batched += stop - start
+                return stop
         batch = [
             can.Message(
                 timestamp=float(r.stamps[k]),
@@ -254,6 +342,7 @@ class ReplayCan(_Player):
             for k in range(start, stop)
         ]
         deliver(self.subscribers, self.taps, self.name, self.clock, batch, t_clock, t_host)
+        return stop
 
     def send(self, msg: can.Message) -> None:
         """Keep the frame (it reaches no device) and tell the taps, as a live bus would."""
@@ -274,12 +363,13 @@ class ReplaySerial(_Player):
             raise ValueError(f"{self.what}: a serial line has no message ids")
         self.subscribers.add(None, handler)
 
-    def _hand(self, start: int, stop: int, t_clock: float, t_host: float) -> None:
+    def _hand(self, start: int, stop: int, t_clock: float, t_host: float) -> int:
         data = b"".join(self.recorded.data[start:stop])
         if self.taps:
             self.taps.emit(RawRecord(self.name, "serial", "rx", t_host, t_clock, data))
         for h in self.subscribers.all:
             h.on_bytes(data, t_clock, t_host)
+        return stop
 
     def send(self, data: bytes) -> None:
         t_clock = self.clock.now()
@@ -293,7 +383,15 @@ class StreamBatches:
     """A recorded CAN stream laid out for the batch path: each subscriber's channels checked
     ahead (`DriverBase.frame_streams`), where each batch (the records of one clock time) begins
     in each channel's samples, and the source time of every record. `active` is False when some
-    subscriber takes frames one by one only, or the clock's stamps are not a fixed map."""
+    subscriber takes frames one by one only, or the clock's stamps are not a fixed map.
+
+    A run of consecutive batches can be taken at once (`deliver` of [start, stop) spanning
+    several): each driver's channels then take all their samples of the run as one block, whose
+    readings keep their own batch's clock and wall times. That is what the batches one by one
+    would give, for a run that no one looks at in between (`ReplayCan._run_end`): the checks
+    that decide the batch path (`resumes`, the stamps' ages, `evidence`) hold for the run as a
+    whole exactly when they hold for each of its batches in turn, since a batch taken whole
+    leaves the driver in the state the stream assumes for the next."""
 
     name: str
     recorded: Recorded
@@ -310,6 +408,16 @@ class StreamBatches:
     clock: Clock
     payload: np.ndarray
     dlc: np.ndarray
+    bounds: np.ndarray  # the first record of each batch, then the end
+    host: np.ndarray  # each record's wall time as delivered: its batch's first record's
+    unstamped: np.ndarray  # per batch and one more: how many of the batches before lack a stamp
+    lo_a: np.ndarray  # lo and hi as arrays
+    hi_a: np.ndarray
+    # on a stepped clock: each batch's loop time, and whether its stamps are believable when it
+    # is delivered at that time (None on any other clock: no runs)
+    loop_times: np.ndarray | None
+    aged_ok: np.ndarray | None
+    clean: np.ndarray  # per batch: every sample of every subscriber's channels in it is clean
 
     @staticmethod
     def of(name: str, r: Recorded, subs: Subscribers, clock: Clock) -> StreamBatches:
@@ -317,7 +425,7 @@ class StreamBatches:
         ids = np.asarray(r.ids, dtype=np.int64)
         payload = r.frame_payload()
         dlc = np.array([len(d) for d in r.data], dtype=np.int64)
-        t = np.asarray(r.t_clock)
+        t = np.asarray(r.t_clock, dtype=np.float64)
         starts = np.flatnonzero(np.diff(t) != 0) + 1 if len(t) else np.zeros(0, dtype=np.int64)
         bounds = np.concatenate(([0], starts, [len(t)])).astype(np.int64)
         wm = wall_map(clock)
@@ -340,12 +448,26 @@ class StreamBatches:
                     for s in streams
                 ]
                 drivers.append((h, cuts, h in subs.watchers))
+        first = bounds[:-1]
+        clean = np.ones(len(first), dtype=bool)
+        for _, cuts, _ in drivers:
+            for st, cut, _ in cuts:
+                clean &= np.diff(st.dirty[np.asarray(cut, dtype=np.int64)]) == 0
         if len(t):
-            lo = np.minimum.reduceat(source, bounds[:-1]).tolist()
-            hi = np.maximum.reduceat(source, bounds[:-1]).tolist()
-            stamped = np.logical_and.reduceat(stamps != 0, bounds[:-1]).tolist()
+            lo_a = np.minimum.reduceat(source, first)
+            hi_a = np.maximum.reduceat(source, first)
+            stamped_a = np.logical_and.reduceat(stamps != 0, first)
+            host = np.repeat(np.asarray(r.t_host, dtype=np.float64)[first], np.diff(bounds))
         else:
-            lo, hi, stamped = [], [], []
+            lo_a = hi_a = np.zeros(0)
+            stamped_a = np.zeros(0, dtype=bool)
+            host = np.zeros(0)
+        unstamped = np.concatenate(([0], np.cumsum(~stamped_a))).astype(np.int64)
+        loop_times = aged_ok = None
+        if isinstance(clock, SteppedClock) and len(t):
+            loop_times = clock.loop_time(t[first])
+            now = clock.reading_at(t[first])
+            aged_ok = (now - hi_a > -1.0) & (now - lo_a < MAX_STAMP_AGE)
         return StreamBatches(
             name,
             r,
@@ -354,21 +476,47 @@ class StreamBatches:
             drivers,
             {int(b): k for k, b in enumerate(bounds.tolist())},
             source,
-            lo,
-            hi,
-            stamped,
+            lo_a.tolist(),
+            hi_a.tolist(),
+            stamped_a.tolist(),
             clock,
             payload,
             dlc.astype(np.uint8),
+            bounds,
+            host,
+            unstamped,
+            lo_a,
+            hi_a,
+            loop_times,
+            aged_ok,
+            clean,
         )
 
+    def run_end(self, start: int, stop: int, horizon: float) -> int:
+        """The end of the run of batches from `start` (whose first batch ends at `stop`) that
+        are due before the loop's time `horizon`: every one of them clean (`ChannelStream`), and
+        every further one stamped and believable when delivered at its own time (the first is
+        checked when it is delivered)."""
+        i0 = self.at.get(start)
+        if i0 is None or self.loop_times is None or self.aged_ok is None or not self.clean[i0]:
+            return stop
+        j = int(self.loop_times.searchsorted(horizon, side="left"))
+        k = i0 + 1
+        while k < j and self.stamped[k] and self.aged_ok[k] and self.clean[k]:
+            k += 1
+        return int(self.bounds[k]) if k > i0 + 1 else stop
+
     def deliver(self, taps: Taps, start: int, stop: int, t_clock: float, t_host: float) -> bool:
-        """Records [start, stop) (one batch) to every subscriber at once, when each can take
-        them so (`drivers.stream`); False, with nothing done, when one cannot."""
+        """Records [start, stop) (one batch, or a run of them: see the class's docstring) to
+        every subscriber at once, when each can take them so (`drivers.stream`); False, with
+        nothing done, when one cannot."""
         if not self.active:
             return False
         i0, i1 = self.at.get(start), self.at.get(stop)
-        if i0 is None or i1 is None or i1 != i0 + 1 or not self.stamped[i0]:
+        if i0 is None or i1 is None or i1 <= i0 or self.unstamped[i1] != self.unstamped[i0]:
+            return False
+        run = i1 > i0 + 1
+        if run and (self.aged_ok is None or not self.aged_ok[i0 + 1 : i1].all()):
             return False
         # every stamp believable (`can_transport.source_time`): the same times for all
         age_lo = self.clock.now() - self.hi[i0]
@@ -376,7 +524,11 @@ class StreamBatches:
         if not (age_lo > -1.0 and age_hi < MAX_STAMP_AGE):
             return False
         ev = self.source[start:stop]
-        latest = self.hi[i0]
+        if run:
+            earliest = float(self.lo_a[i0:i1].min())
+            latest = float(self.hi_a[i0:i1].max())
+        else:
+            earliest, latest = self.lo[i0], self.hi[i0]
         plans = []
         for d, cuts, watcher in self.drivers:
             spans = {}
@@ -408,12 +560,31 @@ class StreamBatches:
                     r.extended[start:stop],
                     self.dlc[start:stop],
                     self.payload[start:stop],
+                    clocks=r.t_clock[start:stop] if run else None,
+                    hosts=self.host[start:stop] if run else None,
                 )
             )
-        bounds = (self.lo[i0], latest)
+        bounds = (earliest, latest)
         for d, spans, sources, after in plans:
             for (s, a, b), t_src in zip(spans.values(), sources, strict=True):
-                take(d, s, a, b, t_src, t_clock, t_host, bounds)
+                if run:  # each reading with its own batch's times, the block with the last's
+                    pos = s.positions[a:b]
+                    clocks, hosts = r.t_clock[pos], self.host[pos]
+                    last = int(pos[-1])
+                    take(
+                        d,
+                        s,
+                        a,
+                        b,
+                        t_src,
+                        float(r.t_clock[last]),
+                        float(self.host[last]),
+                        bounds,
+                        clocks,
+                        hosts,
+                    )
+                else:
+                    take(d, s, a, b, t_src, t_clock, t_host, bounds)
                 d.stream_taken(s, b - 1)
             if after is not None:
                 d._first_evidence, d.next_deadline = after

@@ -201,6 +201,11 @@ class SteppedClock:
     def now(self) -> float:
         return self.loop.time() - self._t0
 
+    def reading_at(self, t_clock: Any) -> Any:
+        """What `now()` reads once the loop's time is `loop_time(t_clock)` (the same number, or
+        one rounding away); element-wise for an array."""
+        return self.loop_time(t_clock) - self._t0
+
     async def sleep(self, dt: float) -> None:
         """Sleep dt clock seconds; a positive dt too small to move the loop's time moves it by
         one step of its resolution, so that a caller waiting for a deadline always gets there."""

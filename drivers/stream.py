@@ -121,10 +121,14 @@ def take(
     t_clock: float,
     t_host: float,
     bounds: tuple[float, float] | None = None,
+    clocks: np.ndarray | None = None,
+    hosts: np.ndarray | None = None,
 ) -> None:
     """Samples [a, b) of `s`, which `resumes` allowed, into the driver: its counters and state
     as `_sample` leaves them, and its readings published as one block (`t_source`: the source
-    time of each; `bounds`, when given, a time no later than any of them and one no earlier)."""
+    time of each; `bounds`, when given, a time no later than any of them and one no earlier;
+    `clocks`, `hosts`: each one's clock and wall time when they were not received together,
+    `t_clock` and `t_host` then the last one's)."""
     n = b - a
     if n <= 0:
         return
@@ -138,7 +142,7 @@ def take(
     i = 0 if bounds is None or bounds[1] - ws >= 1.0 else n
     while i < n:
         over = t_src[i:] - ws >= 1.0
-        j = int(np.argmax(over))
+        j = int(over.argmax())
         if not over[j]:
             break
         j += i
@@ -172,6 +176,8 @@ def take(
         t_src,
         driver.unit,
         bounds,
+        clocks,
+        hosts,
     )
     driver._publish_block(block)
 
@@ -196,7 +202,7 @@ def evidence(
     i = 0
     while i < len(ev):
         over = ev[i:] > dl
-        j = int(np.argmax(over))
+        j = int(over.argmax())
         if not over[j]:
             break
         j += i
@@ -209,7 +215,7 @@ def evidence(
             span = spans.get(ch)
             if span is not None:
                 s, a, b = span
-                m = int(np.searchsorted(s.positions[a:b], start + j, side="right"))
+                m = int(s.positions[a:b].searchsorted(start + j, side="right"))
                 if m:
                     base = float(_source_of(s, a + m - 1, ev, start))
             if base is None:

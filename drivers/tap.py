@@ -37,9 +37,11 @@ class RawRecord:
 
 @dataclasses.dataclass(slots=True)
 class FrameBlock:
-    """Received CAN frames of one transport as columns: one clock and one wall time for all
-    (they were received together), and per frame its stamp, id, extended flag, length and
-    payload ((n, 8) bytes, zero past the length)."""
+    """Received CAN frames of one transport as columns: per frame its stamp, id, extended flag,
+    length and payload ((n, 8) bytes, zero past the length). Received together, they have one
+    clock and one wall time (`t_clock`, `t_host`); received at several times and handed over at
+    once (a replay's run of batches), each has its own (`clocks`, `hosts`), and `t_clock`,
+    `t_host` are the first one's."""
 
     transport: str
     t_host: float
@@ -51,19 +53,30 @@ class FrameBlock:
     payload: np.ndarray
     kind: Literal["can"] = "can"
     direction: Literal["rx"] = "rx"
+    clocks: np.ndarray | None = None  # each frame's clock time (None: all t_clock)
+    hosts: np.ndarray | None = None  # each frame's wall time (None: all t_host)
 
     def __len__(self) -> int:
         return len(self.ids)
 
+    def clock_column(self) -> np.ndarray:
+        """Each frame's clock time."""
+        return np.full(len(self), self.t_clock) if self.clocks is None else self.clocks
+
+    def host_column(self) -> np.ndarray:
+        """Each frame's wall time."""
+        return np.full(len(self), self.t_host) if self.hosts is None else self.hosts
+
     def records(self) -> list[RawRecord]:
         """The block as raw records, one a frame."""
+        clocks, hosts = self.clock_column().tolist(), self.host_column().tolist()
         return [
             RawRecord(
                 self.transport,
                 "can",
                 "rx",
-                self.t_host,
-                self.t_clock,
+                hosts[k],
+                clocks[k],
                 bytes(self.payload[k, : int(self.dlc[k])]),
                 int(self.ids[k]),
                 stamp=float(self.stamps[k]),

@@ -190,6 +190,7 @@ def _replay(recorded: Recorded, batches: bool, heard_gaps: bool = True, skip: bo
         assert expanded == raw
         out["raw"] = raw
         out["batched"] = bus.batched
+        out["runs"] = bus.runs
         out["checks"] = checks[0]
 
     mp = pytest.MonkeyPatch()
@@ -226,7 +227,7 @@ def test_batches_give_what_frame_by_frame_gives(seed: int, trouble: float, batch
         assert {"SequenceGap", "DuplicateFrame", "DeviceFault", "Stale", "ParseError"} <= kinds
         assert {"StuckValue", "NoiseBurst", "Recovered"} <= kinds
     for name in slow:
-        assert fast[name] == slow[name] or name in ("batched", "checks"), name
+        assert fast[name] == slow[name] or name in ("batched", "runs", "checks"), name
 
 
 def test_watchdogs_that_pass_over_checks_find_the_same_silences() -> None:
@@ -238,5 +239,20 @@ def test_watchdogs_that_pass_over_checks_find_the_same_silences() -> None:
     stale = [e for d in slow.values() if isinstance(d, dict) for e in d["events"]]
     assert sum(type(e).__name__ == "Stale" and e.t_source is None for e in stale) >= 10
     assert fast["checks"] < slow["checks"] / 5  # most checks passed over
+    assert fast["runs"] > 0  # between the checks, batches went in runs
     for name in slow:
-        assert fast[name] == slow[name] or name in ("batched", "checks"), name
+        assert fast[name] == slow[name] or name in ("batched", "runs", "checks"), name
+
+
+@pytest.mark.parametrize(("seed", "trouble"), [(5, 0.0), (7, 1.0)])
+def test_runs_of_batches_give_what_frame_by_frame_gives(seed: int, trouble: float) -> None:
+    # a replay of a run recorded in real time, whose watchdogs pass over their checks: the loop
+    # has nothing else to do for long stretches, and the batches due in each go as one run
+    recorded = _stream(seed, trouble)
+    fast = _replay(recorded, True, heard_gaps=False)
+    slow = _replay(recorded, False, heard_gaps=False)
+    assert fast["runs"] >= 3
+    if trouble == 0.0:  # (the ADC's stuck stretch goes frame by frame)
+        assert fast["batched"] > 0.9 * len(recorded)
+    for name in slow:
+        assert fast[name] == slow[name] or name in ("batched", "runs", "checks"), name
