@@ -183,10 +183,15 @@ class _Player:
                 loop.call_soon(self._deliver, self.delivered, stop)
                 self.delivered = stop  # handed over: the next poll does not take them again
                 return stop
-        if self.heard_gaps and self.delivered < len(self.recorded):  # (past its end: nothing)
+        self._quiet_until_now()
+        return 0
+
+    def _quiet_until_now(self) -> None:
+        """Nothing was due before now: the stream was heard to be quiet until now (past its end:
+        nothing is heard)."""
+        if self.heard_gaps and self.delivered < len(self.recorded):
             now = self.clock.now()
             self.heard = now if self.heard is None else max(self.heard, now)
-        return 0
 
     def _run_end(self, start: int, stop: int, loop: SteppedLoop) -> int:
         """Where the records handed over at once from `start` end: the batch's end `stop` (a
@@ -196,7 +201,8 @@ class _Player:
     def _horizon(self, loop: SteppedLoop) -> float:
         """The loop's time of the first thing, other than this player's records, that could
         happen: a timer, another player's next record (-inf with a poller that is not a
-        player's, or while the loop follows real time)."""
+        player's, while the loop follows real time, or while it waits for an answer on a
+        descriptor)."""
         if loop.holds or loop.io_expected:
             return -math.inf
         h = math.inf
@@ -214,8 +220,9 @@ class _Player:
         return h
 
     def _batch_end(self, start: int) -> int:
-        """The end of the batch that starts at `start`: every record of the same clock time (the
-        records are in the order of their times)."""
+        """The end of the batch that starts at `start`: every record of the same clock time
+        (those that follow it, found by a search when the records are in the order of their
+        times)."""
         t = self.recorded.t_clock
         if self._in_order:
             return int(t.searchsorted(t[start], side="right"))
@@ -235,11 +242,16 @@ class _Player:
         last = float(self.recorded.t_clock[end - 1])
         if last != t_clock and self._stepped is not None:
             # a run of batches: each was delivered as at its own time, the loop's time is now
-            # the last one's (nothing else was due before it: `ReplayCan._run_end`)
+            # the last one's (nothing else was due before it: `ReplayCan._run_end`), and the
+            # other players were polled until then, as between batches, and heard nothing
             later = self.recorded.t_clock[self._batch_starts(start, end)[1:]]
             self.lateness.extend((self.clock.reading_at(later) - later).tolist())  # type: ignore[attr-defined]
             self._stepped.advance_to(self.clock.loop_time(last))  # type: ignore[attr-defined]
             self.last_rx = last
+            for poll in self._stepped.pollers:
+                other = getattr(poll, "__self__", None)
+                if isinstance(other, _Player) and other is not self:
+                    other._quiet_until_now()
         self.heard = self.last_rx
         if end >= len(self.recorded):
             self.done.set()
@@ -315,7 +327,7 @@ class ReplayCan(_Player):
             waiting = getattr(d, "readers_waiting", None)
             if not callable(waiting) or waiting():
                 return stop  # a task woken by a reading would run between the batches
-        return batches.run_end(start, stop, self._horizon(loop))
+        return batches.run_end(start, stop, loop.time(), self._horizon(loop))
 
     def _hand(self, start: int, stop: int, t_clock: float, t_host: float) -> int:
         r = self.recorded
@@ -388,10 +400,13 @@ class StreamBatches:
     A run of consecutive batches can be taken at once (`deliver` of [start, stop) spanning
     several): each driver's channels then take all their samples of the run as one block, whose
     readings keep their own batch's clock and wall times. That is what the batches one by one
-    would give, for a run that no one looks at in between (`ReplayCan._run_end`): the checks
-    that decide the batch path (`resumes`, the stamps' ages, `evidence`) hold for the run as a
-    whole exactly when they hold for each of its batches in turn, since a batch taken whole
-    leaves the driver in the state the stream assumes for the next."""
+    would give, for a run that no one looks at in between and whose batches come at their own
+    times (`ReplayCan._run_end`, `run_end`): the checks that decide the batch path (`resumes`,
+    the stamps' ages at each batch's time, `evidence`) hold for the run as a whole exactly when
+    they hold for each of its batches in turn, since a batch taken whole leaves the driver in
+    the state the stream assumes for the next. The same readings of each channel, in the same
+    order: a queue that mixes a driver's channels holds a run's readings channel by channel,
+    where batch by batch they would alternate batch by batch."""
 
     name: str
     recorded: Recorded
@@ -492,15 +507,23 @@ class StreamBatches:
             clean,
         )
 
-    def run_end(self, start: int, stop: int, horizon: float) -> int:
-        """The end of the run of batches from `start` (whose first batch ends at `stop`) that
-        are due before the loop's time `horizon`: every one of them clean (`ChannelStream`), and
-        every further one stamped and believable when delivered at its own time (the first is
+    def run_end(self, start: int, stop: int, now: float, horizon: float) -> int:
+        """The end of the run of batches from `start` (whose first batch ends at `stop`,
+        delivered at the loop's time `now`) that come after `now` and before the loop's time
+        `horizon`, each more than the loop's resolution away from both (a timer, or a record,
+        that close runs first, as does a batch already due at `now`); every one of them clean
+        (`ChannelStream`), stamped and believable when delivered at its own time (the first is
         checked when it is delivered)."""
         i0 = self.at.get(start)
         if i0 is None or self.loop_times is None or self.aged_ok is None or not self.clean[i0]:
             return stop
-        j = int(self.loop_times.searchsorted(horizon, side="left"))
+        if not self.stamped[i0]:
+            return stop
+        after = now + 2 * math.ulp(now)
+        if i0 + 1 >= len(self.loop_times) or self.loop_times[i0 + 1] <= after:
+            return stop
+        before = horizon - 2 * math.ulp(horizon) if math.isfinite(horizon) else horizon
+        j = int(self.loop_times.searchsorted(before, side="left"))
         k = i0 + 1
         while k < j and self.stamped[k] and self.aged_ok[k] and self.clean[k]:
             k += 1
