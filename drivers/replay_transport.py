@@ -390,6 +390,12 @@ class ReplaySerial(_Player):
             self.taps.emit(RawRecord(self.name, "serial", "tx", 0.0, t_clock, bytes(data)))
 
 
+# one channel of a subscriber in the stream: its samples, the first of each batch's among them
+# (and the end), each one's source time, and its clock and wall time as delivered (as arrays and
+# as lists)
+_Cut = tuple[ChannelStream, list[int], np.ndarray, np.ndarray, np.ndarray, list[float], list[float]]
+
+
 @dataclasses.dataclass
 class StreamBatches:
     """A recorded CAN stream laid out for the batch path: each subscriber's channels checked
@@ -414,7 +420,7 @@ class StreamBatches:
     active: bool
     # each subscriber, its channels (with where each batch begins in their samples, and each
     # sample's source time), whether it watches for silence
-    drivers: list[tuple[Any, list[tuple[ChannelStream, list[int], np.ndarray]], bool]]
+    drivers: list[tuple[Any, list[_Cut], bool]]
     at: dict[int, int]  # the first record of a batch (or the end) -> its number
     source: np.ndarray  # each record's source time (its stamp on the clock)
     lo: list[float]  # per batch: the earliest and the latest source time
@@ -447,27 +453,9 @@ class StreamBatches:
         handlers = subs.unique()
         # a fixed map: every frame's stamp gives the same source time whenever it is asked
         active = isinstance(wm, FixedWallMap) and all(h in handlers for h in subs.watchers)
-        drivers: list[tuple[Any, list[tuple[ChannelStream, list[int], np.ndarray]], bool]] = []
         stamps = np.asarray(r.stamps, dtype=np.float64)
         source = np.asarray(wm.clock_of(stamps), dtype=np.float64)
-        if active and len(t):
-            words = payload_words(payload)
-            for h in handlers:
-                make = getattr(h, "frame_streams", None)
-                streams = make(ids, words, dlc) if callable(make) else None
-                if streams is None:
-                    active = False
-                    break
-                cuts = [
-                    (s, np.searchsorted(s.positions, bounds).tolist(), source[s.positions])
-                    for s in streams
-                ]
-                drivers.append((h, cuts, h in subs.watchers))
         first = bounds[:-1]
-        clean = np.ones(len(first), dtype=bool)
-        for _, cuts, _ in drivers:
-            for st, cut, _ in cuts:
-                clean &= np.diff(st.dirty[np.asarray(cut, dtype=np.int64)]) == 0
         if len(t):
             lo_a = np.minimum.reduceat(source, first)
             hi_a = np.maximum.reduceat(source, first)
@@ -478,6 +466,24 @@ class StreamBatches:
             stamped_a = np.zeros(0, dtype=bool)
             host = np.zeros(0)
         unstamped = np.concatenate(([0], np.cumsum(~stamped_a))).astype(np.int64)
+        drivers: list[tuple[Any, list[_Cut], bool]] = []
+        clean = np.ones(len(first), dtype=bool)
+        if active and len(t):
+            words = payload_words(payload)
+            for h in handlers:
+                make = getattr(h, "frame_streams", None)
+                streams = make(ids, words, dlc) if callable(make) else None
+                if streams is None:
+                    active = False
+                    break
+                cuts: list[_Cut] = []
+                for st in streams:
+                    p = st.positions
+                    cut = p.searchsorted(bounds)
+                    clean &= np.diff(st.dirty[cut]) == 0
+                    clk, hst = t[p], host[p]  # each sample's times as delivered
+                    cuts.append((st, cut.tolist(), source[p], clk, hst, clk.tolist(), hst.tolist()))
+                drivers.append((h, cuts, h in subs.watchers))
         loop_times = aged_ok = None
         if isinstance(clock, SteppedClock) and len(t):
             loop_times = clock.loop_time(t[first])
@@ -556,14 +562,14 @@ class StreamBatches:
         for d, cuts, watcher in self.drivers:
             spans = {}
             sources = []
-            for s, cut, src in cuts:
+            for s, cut, src, clk, hst, clk_, hst_ in cuts:
                 a, b = cut[i0], cut[i1]
                 if a == b:
                     continue
                 if not (resumes(d, s, a, b) and d.stream_resumes(s, a)):
                     return False
                 spans[s.channel] = (s, a, b)
-                sources.append(src[a:b])
+                sources.append((src[a:b], clk, hst, clk_, hst_))
             after = None
             if watcher and latest > d.next_deadline:  # (else no frame is evidence to it)
                 after = evidence(d, spans, ev, start)
@@ -589,23 +595,11 @@ class StreamBatches:
             )
         bounds = (earliest, latest)
         for d, spans, sources, after in plans:
-            for (s, a, b), t_src in zip(spans.values(), sources, strict=True):
+            for (s, a, b), (t_src, clk, hst, clk_, hst_) in zip(
+                spans.values(), sources, strict=True
+            ):
                 if run:  # each reading with its own batch's times, the block with the last's
-                    pos = s.positions[a:b]
-                    clocks, hosts = r.t_clock[pos], self.host[pos]
-                    last = int(pos[-1])
-                    take(
-                        d,
-                        s,
-                        a,
-                        b,
-                        t_src,
-                        float(r.t_clock[last]),
-                        float(self.host[last]),
-                        bounds,
-                        clocks,
-                        hosts,
-                    )
+                    take(d, s, a, b, t_src, clk_[b - 1], hst_[b - 1], bounds, clk[a:b], hst[a:b])
                 else:
                     take(d, s, a, b, t_src, t_clock, t_host, bounds)
                 d.stream_taken(s, b - 1)
