@@ -48,7 +48,7 @@ from calib import InputError
 from daq.campaign_run import Outcome, execute
 from daq.hdf5_guard import call_with_deadline
 from daq.recorded_run import RecordedCampaign
-from daq.runfile import intact_rows
+from daq.runfile import intact_rows, intact_table
 from daq.safe_write import atomic_output
 from drivers.clock import Clock, ScaledClock
 from drivers.replay_transport import Recorded, ReplayCan, ReplaySerial
@@ -89,12 +89,15 @@ def _read_recording(path: Path, transports: dict[str, str]) -> Recording:
             )
         wm = json.loads(f.attrs["wall_map"])
         start_clock = 0.0
-        if "events/kind" in f:
-            starts = np.flatnonzero(f["events/kind"][()] == b"start")
+        if "events/kind" in f and "events/t_clock" in f:
+            # (up to a chunk that fails its checksum: the one a killed writer was rewriting)
+            n = min(f["events/kind"].shape[0], f["events/t_clock"].shape[0])
+            ev = intact_table({"kind": f["events/kind"], "t_clock": f["events/t_clock"]}, n)[0]
+            starts = np.flatnonzero(ev["kind"] == b"start")
             if starts.size:
-                start_clock = float(f["events/t_clock"][int(starts[0])])
-        if "events/kind" in f and b"resume" in set(f["events/kind"][()].tolist()):
-            raise InputError(str(path), "/events", "a resumed run cannot be replayed")
+                start_clock = float(ev["t_clock"][int(starts[0])])
+            if b"resume" in set(ev["kind"].tolist()):
+                raise InputError(str(path), "/events", "a resumed run cannot be replayed")
         for name, kind in transports.items():
             key = f"raw/{kind}/{name}"
             if key not in f:
@@ -314,10 +317,10 @@ def _compare_postures(original: Path, replayed: Path) -> dict[str, Any]:
         h5py.File(original, "r", swmr=True, libver=("v110", "v114")) as fa,
         h5py.File(replayed, "r", swmr=True, libver=("v110", "v114")) as fb,
     ):
-        a, b = fa["postures"], fb["postures"]
+        a, b = _posture_rows(fa["postures"]), _posture_rows(fb["postures"])
         names = sorted(set(a) | set(b))
-        na = len(a["valid"]) if "valid" in a else 0
-        nb = len(b["valid"]) if "valid" in b else 0
+        na = len(next(iter(a.values()))) if a else 0
+        nb = len(next(iter(b.values()))) if b else 0
         n = min(na, nb)
         differ: dict[int, list[str]] = {}
         missing = [k for k in names if k not in a or k not in b]
@@ -336,6 +339,14 @@ def _compare_postures(original: Path, replayed: Path) -> dict[str, Any]:
         "differ": [{"posture": i, "datasets": ks} for i, ks in sorted(differ.items())],
         "datasets_missing": missing,
     }
+
+
+def _posture_rows(g: h5py.Group) -> dict[str, np.ndarray]:
+    """The posture rows every column of `/postures` has intact: a posture a killed writer was
+    writing (left in some columns only, or torn in one) is left out, as `read_run` leaves it."""
+    columns = {k: g[k] for k in g if isinstance(g[k], h5py.Dataset) and g[k].ndim >= 1}
+    n = min((ds.shape[0] for ds in columns.values()), default=0)
+    return intact_table(columns, n)[0]
 
 
 def _same_rows(x: np.ndarray, y: np.ndarray) -> np.ndarray:

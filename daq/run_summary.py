@@ -39,7 +39,7 @@ import numpy as np
 
 from calib import InputError
 from daq.hdf5_guard import call_with_deadline
-from daq.runfile import H5_ERRORS, h5_reason, open_run_file
+from daq.runfile import H5_ERRORS, h5_reason, intact_table, open_run_file
 
 RUNTIME = "runtime"  # the source of the runtime's own events
 
@@ -82,6 +82,9 @@ class RunSummary:
     open_for_writing: bool
     last_row_t_host: float | None  # host time of the last posture, runtime event or setpoint
     calibrations: tuple[Calibration, ...]
+    # rows left out at the end of a growing table (`/events`, `/trajectory`) because a chunk
+    # fails its checksum (torn when its writer was killed): table -> rows
+    torn: dict[str, int] = dataclasses.field(default_factory=dict)
 
 
 def _dataset(f: h5py.File, key: str, path: Path, kind: str, ndim: int) -> h5py.Dataset:
@@ -141,6 +144,7 @@ class _Events:
     retries: int = 0
     starts: list[tuple[float, float]] = dataclasses.field(default_factory=list)  # clock, host
     runtime: list[tuple[float, float]] = dataclasses.field(default_factory=list)
+    torn: int = 0  # rows left out at the end: from the first chunk failing its checksum
 
 
 def _events(f: h5py.File, path: Path) -> _Events:
@@ -149,16 +153,17 @@ def _events(f: h5py.File, path: Path) -> _Events:
     out = _Events()
     for a in range(0, n, EVENT_CHUNK):
         b = min(a + EVENT_CHUNK, n)
-        kinds, sources = (
-            _texts(_rows(ds["kind"], a, b, path)),
-            _texts(_rows(ds["source"], a, b, path)),
-        )
+        rows, torn = _table_rows(ds, a, b, path)
+        if torn:  # the rest from the first chunk that fails its checksum on: left out
+            out.torn = n - (b - torn)
+        kinds, sources = _texts(rows["kind"]), _texts(rows["source"])
         mine = [i for i, s in enumerate(sources) if s == RUNTIME]
         if not mine:
             out.health.update(k for k in kinds if k != "Recovered")
+            if torn:
+                break
             continue
-        t_clock, t_host = _rows(ds["t_clock"], a, b, path), _rows(ds["t_host"], a, b, path)
-        details = _rows(ds["detail"], a, b, path)
+        t_clock, t_host, details = rows["t_clock"], rows["t_host"], rows["detail"]
         for i, (kind, source) in enumerate(zip(kinds, sources, strict=True)):
             if source != RUNTIME:
                 if kind != "Recovered":
@@ -173,30 +178,49 @@ def _events(f: h5py.File, path: Path) -> _Events:
                 found, action = _kinds(bytes(details[i]).decode("utf-8", "replace"))
                 out.faults.update(set(found))
                 out.actions[action] += 1
+        if torn:
+            break
     return out
+
+
+def _intact_postures(f: h5py.File, n: int, path: Path) -> int:
+    """Of the first `n` posture rows, those every column of `/postures` has intact: a posture
+    torn in one column when its writer was killed was not completed (as `read_run` counts)."""
+    try:
+        g = f["postures"]
+        columns = {k: g[k] for k in g if isinstance(g[k], h5py.Dataset) and g[k].ndim >= 1}
+    except H5_ERRORS as exc:
+        raise InputError(str(path), "/postures", f"cannot be read ({h5_reason(exc)})") from None
+    n = min([n, *(ds.shape[0] for ds in columns.values())])
+    return n - _table_rows(columns, 0, n, path)[1]
+
+
+def _table_rows(
+    ds: dict[str, h5py.Dataset], a: int, b: int, path: Path
+) -> tuple[dict[str, np.ndarray], int]:
+    """Rows [a, b) of a growing table's columns up to the first chunk that fails its checksum
+    (`daq.runfile.intact_table`), and how many were left out for that."""
+    try:
+        return intact_table(ds, b, a)
+    except H5_ERRORS as exc:
+        name = next(iter(ds.values())).parent.name
+        raise InputError(str(path), name, f"cannot be read ({h5_reason(exc)})") from None
 
 
 def _last_of_sessions(
     f: h5py.File, group: str, bounds: list[float], path: Path
-) -> list[tuple[float, float] | None]:
+) -> tuple[list[tuple[float, float] | None], int]:
     """(t_clock, t_host) of the last row of a table, appended in time order, before each of
-    `bounds` (host times), by bisection: a table of setpoints is not read whole."""
+    `bounds` (host times); and how many rows at its end were left out, from the first chunk that
+    fails its checksum on."""
     ds, n = _columns(f, group, {"t_clock": ("f", 1), "t_host": ("f", 1)}, path)
+    rows, torn = _table_rows(ds, 0, n, path)
+    t_clock, t_host = rows["t_clock"], rows["t_host"]
     out: list[tuple[float, float] | None] = []
     for h in bounds:
-        lo, hi = 0, n  # first row at or after h
-        while lo < hi:
-            mid = (lo + hi) // 2
-            if float(_rows(ds["t_host"], mid, mid + 1, path)[0]) < h:
-                lo = mid + 1
-            else:
-                hi = mid
-        if lo == 0:
-            out.append(None)
-        else:
-            tc = float(_rows(ds["t_clock"], lo - 1, lo, path)[0])
-            out.append((tc, float(_rows(ds["t_host"], lo - 1, lo, path)[0])))
-    return out
+        lo = int(np.searchsorted(t_host, h, side="left"))  # first row at or after h
+        out.append(None if lo == 0 else (float(t_clock[lo - 1]), float(t_host[lo - 1])))
+    return out, torn
 
 
 def _durations(
@@ -335,10 +359,11 @@ def _summary(path: Path) -> RunSummary:
             },
             path,
         )
+        n = _intact_postures(f, n, path)
         p = {name: _rows(d, 0, n, path) for name, d in cols.items()}
         ev = _events(f, path)
         bounds = [h for _, h in ev.starts[1:]] + [math.inf]
-        last_moves = _last_of_sessions(f, "trajectory", bounds, path)
+        last_moves, torn_moves = _last_of_sessions(f, "trajectory", bounds, path)
     skipped: collections.Counter[str] = collections.Counter()
     for q, v in zip(_texts(p["quality"]), p["valid"], strict=True):
         if not v:  # `skip:KIND,KIND...`
@@ -367,6 +392,7 @@ def _summary(path: Path) -> RunSummary:
         open_for_writing=open_for_writing,
         last_row_t_host=max(hosts) if hosts else None,
         calibrations=calibrations,
+        torn={k: v for k, v in (("events", ev.torn), ("trajectory", torn_moves)) if v},
     )
 
 

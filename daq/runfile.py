@@ -13,6 +13,13 @@ is the global heap holding variable-length strings (`/model/nominal`, `/sim/trut
 can hang the HDF5 library, which is why every read runs with a deadline (`daq.hdf5_guard`).
 A file whose consistency flags say a writer has it open is read as a SWMR reader, and only then
 (a SWMR reader skips HDF5's check of a truncated file).
+
+A killed writer can leave the chunk it was writing torn (part old, part new bytes): the recorder
+writes a posture row as a chunk of its own, and the other growing tables in chunks of rows. A
+posture column whose only failing chunk is its last holds the posture being written, which never
+completed: it is left out, as a posture missing from some columns is. The readers of the other
+tables take their rows up to the first failing chunk (`intact_table`) and say how many they left
+out. A failing chunk anywhere else in a posture column is damage, and refused.
 """
 
 from __future__ import annotations
@@ -20,6 +27,7 @@ from __future__ import annotations
 import dataclasses
 import datetime as dt
 import json
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -165,22 +173,35 @@ def _geometry(f: h5py.File, key: str, path: Path) -> Geometry:
         raise InputError(str(path), where, exc.message) from None
 
 
-def intact_rows(ds: h5py.Dataset, n: int) -> np.ndarray:
-    """The first `n` rows of a growing table's column, or those before the first chunk that
-    fails its checksum: the chunk a killed writer was rewriting as it appended rows to it can be
-    torn (the kernel stops a multi-page write at a page when the process is killed); what came
-    before it is intact."""
+def intact_rows(ds: h5py.Dataset, n: int, start: int = 0) -> np.ndarray:
+    """Rows [start, n) of a growing table's column, or those before the first chunk that fails
+    its checksum: the chunk a killed writer was rewriting as it appended rows to it can be torn
+    (the kernel stops a multi-page write at a page when the process is killed); what came before
+    it is intact."""
     try:
-        return np.asarray(ds[:n])
+        return np.asarray(ds[start:n])
     except OSError:
-        step = ds.chunks[0] if ds.chunks else n
+        step = ds.chunks[0] if ds.chunks else max(n - start, 1)
         parts = []
-        for a in range(0, n, step):
+        a = start
+        while a < n:
+            b = min((a // step + 1) * step, n)  # to the end of the chunk that holds row a
             try:
-                parts.append(np.asarray(ds[a : min(a + step, n)]))
+                parts.append(np.asarray(ds[a:b]))
             except OSError:
                 break
+            a = b
         return np.concatenate(parts) if parts else np.zeros((0, *ds.shape[1:]), ds.dtype)
+
+
+def intact_table(
+    columns: Mapping[str, h5py.Dataset], n: int, start: int = 0
+) -> tuple[dict[str, np.ndarray], int]:
+    """Rows [start, n) of a growing table's columns, up to the first row some column cannot give
+    intact (`intact_rows`); and how many of them were left out for that."""
+    out = {k: intact_rows(ds, n, start) for k, ds in columns.items()}
+    m = min((len(v) for v in out.values()), default=0)
+    return {k: v[:m] for k, v in out.items()}, (n - start) - m
 
 
 def open_run_file(path: Path) -> h5py.File:
@@ -288,10 +309,28 @@ def _posture_array(grp: h5py.Group, name: str, cols: int | None, path: Path) -> 
     except H5_ERRORS as exc:
         reason = h5_reason(exc)
         if ds.fletcher32 and "filter" in reason:
+            rows = _written_when_killed(ds)
+            if rows is not None:
+                return rows
             reason = "its data fail their checksum: the file is damaged"
         else:
             reason = f"cannot be read ({reason})"
         raise InputError(str(path), key, reason) from None
+
+
+def _written_when_killed(ds: h5py.Dataset) -> np.ndarray | None:
+    """A growing column (the recorder's) whose only chunk that fails its checksum is its last:
+    the posture a killed writer was writing (torn mid-write; it never completed), left out - its
+    rows before it; None for any other damage."""
+    if ds.maxshape[0] is not None or not ds.chunks:
+        return None
+    n = ds.shape[0]
+    last = (n - 1) // ds.chunks[0] * ds.chunks[0] if n else 0
+    try:
+        rows = intact_rows(ds, n)
+    except H5_ERRORS:
+        return None
+    return rows if len(rows) == last else None
 
 
 def _dtype_name(dtype: np.dtype) -> str:

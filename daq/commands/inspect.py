@@ -119,6 +119,11 @@ def _print_run(s: Any, path: Path) -> None:
         ago = time.time() - last
         state += f"; last row written {_utc(last)} ({_seconds(max(ago, 0.0))} ago)"
     print(f"  state: {state}")
+    for table, rows in s.torn.items():
+        print(
+            f"  torn: the last {rows} rows of /{table} are in a chunk that fails its checksum "
+            "(torn when its writer was killed): left out of the counts above"
+        )
 
 
 def run(args: argparse.Namespace) -> int:

@@ -25,7 +25,7 @@ import numpy as np
 
 from calib import InputError
 from daq.hdf5_guard import call_with_deadline
-from daq.runfile import H5_ERRORS, h5_reason, open_run_file
+from daq.runfile import H5_ERRORS, h5_reason, intact_table, open_run_file
 
 MAX_EVENTS = 100_000
 CHANNELS = ("joints", "lvdt", "alpha", "beta", "phi")
@@ -42,7 +42,8 @@ EVENT_NUMBERS = ("t_clock", "posture")
 
 @dataclasses.dataclass(frozen=True)
 class Events:
-    """Rows of `/events` (the first `len(kind)` of `total`)."""
+    """Rows of `/events` (the first `len(kind)` of `total`; `torn` of them at the end left out,
+    from the first chunk that fails its checksum on: torn when the writer was killed)."""
 
     t_clock: np.ndarray
     kind: tuple[str, ...]
@@ -50,6 +51,7 @@ class Events:
     posture: np.ndarray
     detail: tuple[str, ...]
     total: int
+    torn: int = 0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -158,6 +160,15 @@ def _events(f: h5py.File, path: Path) -> Events | None:
     # of its loop) leaves the later ones shorter
     total = min(sizes.values())
     n = min(total, MAX_EVENTS)
+    # the rows up to a chunk that fails its checksum (the one a killed writer was rewriting)
+    columns = {k: grp[k] for k in (*EVENT_NUMBERS, *EVENT_TEXT)}
+    try:
+        torn = intact_table(columns, n)[1]
+    except H5_ERRORS as exc:
+        raise InputError(str(path), "/events", f"cannot be read ({h5_reason(exc)})") from None
+    n -= torn
+    if torn:
+        torn, total = total - n, n  # (every row from the torn chunk on is left out)
     cols = {k: _numbers(grp, k, path, f"/events/{k}", None, (), n) for k in EVENT_NUMBERS}
     text = {k: _strings(grp, k, path, f"/events/{k}", None, n) for k in EVENT_TEXT}
     return Events(
@@ -167,6 +178,7 @@ def _events(f: h5py.File, path: Path) -> Events | None:
         cols["posture"],  # type: ignore[arg-type]
         text["detail"],  # type: ignore[arg-type]
         total,
+        torn,
     )
 
 

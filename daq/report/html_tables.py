@@ -231,6 +231,11 @@ def events_table(events: Events) -> str:
         )
     more = events.total - n
     tail = f"<p>and {more} more events not listed.</p>" if more > 0 else ""
+    if events.torn:
+        tail += (
+            f"<p>The last {events.torn} rows of /events are in a chunk that fails its checksum "
+            "(torn when the writer was killed) and are left out.</p>"
+        )
     return out + '<table id="events" class="compact">' + "".join(rows) + "</table>" + tail
 
 

@@ -1,0 +1,104 @@
+"""A run file whose writer was killed in the middle of a write: the chunk it was writing at the
+end of a growing table can be torn, and fails its checksum. `daq inspect`, `daq report`,
+`daq replay` and `read_run` use the rows before it and say what was left out; damage anywhere
+else is still refused as damage.
+
+The tear is made here by changing bytes inside the table's last chunk on disk (what a kill in
+the middle of the chunk's write leaves: part old, part new), in a copy of a short run on the
+stepped clock.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import h5py
+import pytest
+
+from calib import InputError
+from daq.runfile import read_run
+from tests.test_run import daq
+
+ROOT = Path(__file__).resolve().parent.parent
+CAMPAIGN = ROOT / "examples" / "campaign.toml"
+POSTURES = 4
+
+
+@pytest.fixture(scope="module")
+def run_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("torn")
+    r = daq(
+        "run", str(CAMPAIGN), "--out", "run.h5", "--set", f"postures.count={POSTURES}", "-q",
+        "--set", "identify.enabled=false", "--set", "postures.strategy=random", cwd=d,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    return d / "run.h5"
+
+
+def torn_copy(src: Path, dst: Path, dataset: str, chunk: int = -1) -> int:
+    """A copy of `src` with chunk `chunk` (the last by default) of `dataset` torn; returns the
+    rows of the dataset that lie before that chunk."""
+    shutil.copy(src, dst)
+    with h5py.File(dst, "r") as f:
+        ds = f[dataset]
+        k = chunk % ds.id.get_num_chunks()
+        info = ds.id.get_chunk_info(k)
+        before = info.chunk_offset[0]
+    with dst.open("r+b") as fh:
+        fh.seek(info.byte_offset + 8)
+        old = fh.read(16)
+        fh.seek(info.byte_offset + 8)
+        fh.write(bytes(b ^ 0x5A for b in old))  # (Fletcher-32 takes 0xffff for 0)
+    with h5py.File(dst, "r") as f, pytest.raises(OSError):
+        f[dataset][()]  # the tear is there: the chunk fails its checksum
+    return int(before)
+
+
+def test_a_torn_events_table_is_read_up_to_the_tear(run_file: Path, tmp_path: Path) -> None:
+    p = tmp_path / "run.h5"
+    with h5py.File(run_file, "r") as f:
+        rows = f["events/kind"].shape[0]
+    before = torn_copy(run_file, p, "events/kind")
+    r = daq("inspect", str(p), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert f"torn: the last {rows - before} rows of /events" in r.stdout
+    assert f"run: {POSTURES} of {POSTURES} planned postures completed" in r.stdout
+    r = daq("report", str(p), "--out", "report", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    page = (tmp_path / "report" / "index.html").read_text()
+    assert f"The last {rows - before} rows of /events are in a chunk that fails" in page
+    r = daq("replay", str(p), "--out", "replay.h5", "--no-identify", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+
+
+def test_a_torn_trajectory_table_is_read_up_to_the_tear(run_file: Path, tmp_path: Path) -> None:
+    p = tmp_path / "run.h5"
+    with h5py.File(run_file, "r") as f:
+        rows = f["trajectory/t_host"].shape[0]
+    before = torn_copy(run_file, p, "trajectory/t_host")
+    r = daq("inspect", str(p), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert f"torn: the last {rows - before} rows of /trajectory" in r.stdout
+
+
+def test_the_posture_being_written_when_killed_is_left_out(run_file: Path, tmp_path: Path) -> None:
+    p = tmp_path / "run.h5"
+    assert torn_copy(run_file, p, "postures/joints") == POSTURES - 1  # a posture a chunk
+    assert len(read_run(p).valid) == POSTURES - 1
+    r = daq("inspect", str(p), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert f"run: {POSTURES - 1} of {POSTURES} planned postures completed" in r.stdout
+    r = daq("replay", str(p), "--out", "replay.h5", "--no-identify", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    # the replay has every posture the recording holds; those of the original are compared
+    n = POSTURES - 1
+    assert f"postures: {n} of {n} identical (original {n}, replay {POSTURES})" in r.stdout
+
+
+def test_a_torn_posture_before_the_last_is_damage(run_file: Path, tmp_path: Path) -> None:
+    p = tmp_path / "run.h5"
+    torn_copy(run_file, p, "postures/joints", chunk=0)
+    with pytest.raises(InputError) as info:
+        read_run(p)
+    assert info.value.key == "/postures/joints" and "checksum" in info.value.message
