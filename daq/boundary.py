@@ -10,8 +10,10 @@ on stderr, `daq: error: FILE: KEY: what is wrong, what was expected`:
 - SIGINT (`KeyboardInterrupt`) or SIGTERM (`Terminated`): exit 130, `interrupted`;
 - `BrokenPipeError` (stdout closed early by `head` or `less`): exit 0, no line;
 - `MemoryError`: exit 2, not enough memory for the request;
-- an `OSError` that names no input (stdout on a full device, an output that failed): exit 2;
-- any other exception, which is a bug: exit 1, `internal error`, the traceback with `-v`.
+- an `OSError` of a system call that names no file (stdout on a full device): exit 2;
+- an `OSError` without an error number (a library's, such as HDF5's, that the code calling it
+  should have told with its file) and any other exception, which is a bug: exit 1, `internal
+  error`, the traceback with `-v`.
 
 The line never carries a raw newline or control character (a hostile file name cannot forge a
 second line). Standard output is flushed inside the boundary, so a full or closed stdout is
@@ -157,6 +159,8 @@ def run_command(call: Callable[[], int], *, verbose: int = 0) -> int:
         emit("not enough memory for this request; ask for fewer postures or samples")
         return EXIT_BAD_INPUT
     except OSError as exc:
+        if exc.errno is None and exc.filename is None:  # not a system call's: a library's
+            return _internal(exc, verbose)
         _trace(verbose)
         if exc.errno == errno.EPIPE:
             _silence_stdout()
@@ -168,13 +172,17 @@ def run_command(call: Callable[[], int], *, verbose: int = 0) -> int:
             emit(f"{exc.filename}: {exc.strerror or exc}")
         return EXIT_BAD_INPUT
     except Exception as exc:
-        emit(
-            f"internal error ({type(exc).__name__}: {exc}); "
-            "please report it with the output of the same command run with -v"
-        )
-        if verbose:
-            traceback.print_exc()
-        return EXIT_INTERNAL
+        return _internal(exc, verbose)
+
+
+def _internal(exc: BaseException, verbose: int) -> int:
+    emit(
+        f"internal error ({type(exc).__name__}: {exc}); "
+        "please report it with the output of the same command run with -v"
+    )
+    if verbose:
+        traceback.print_exc()
+    return EXIT_INTERNAL
 
 
 def _trace(verbose: int) -> None:

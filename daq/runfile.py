@@ -204,6 +204,15 @@ def intact_table(
     return {k: v[:m] for k, v in out.items()}, (n - start) - m
 
 
+def torn_text(table: str, rows: int) -> str:
+    """What was left out of a table for a torn chunk (`intact_table`), as a clause."""
+    what = "row of /{} is" if rows == 1 else f"{rows} rows of /{{}} are"
+    return (
+        f"the last {what.format(table)} in a chunk that fails its checksum (torn when its "
+        "writer was killed)"
+    )
+
+
 def open_run_file(path: Path) -> h5py.File:
     """An HDF5 run file opened for reading (as a SWMR reader when its writer still has it open
     or was killed); InputError for anything else."""

@@ -210,3 +210,17 @@ def test_other_bad_input(tmp_path: Path, synth_run: Path) -> None:
     _one_line_error(
         daq("identify", str(synth_run), "--json", str(tmp_path / "no" / "x.json")), "does not exist"
     )
+
+
+def test_a_library_error_that_escaped_is_an_internal_error(capsys: pytest.CaptureFixture) -> None:
+    # HDF5's errors are OSErrors with no error number and no file: not standard output's (a
+    # system call's), but a read the code should have told with its file
+    from daq.boundary import EXIT_INTERNAL, run_command
+
+    def fails() -> int:
+        raise OSError("Can't synchronously read data (filter returned failure during read)")
+
+    assert run_command(fails) == EXIT_INTERNAL
+    err = capsys.readouterr().err
+    assert err.startswith("daq: error: internal error (OSError: Can't synchronously read")
+    assert "standard output" not in err

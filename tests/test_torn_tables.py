@@ -3,6 +3,8 @@ end of a growing table can be torn, and fails its checksum. `daq inspect`, `daq 
 `daq replay` and `read_run` use the rows before it and say what was left out; damage anywhere
 else is still refused as damage.
 
+A resumed run measures the posture that was torn again.
+
 The tear is made here by changing bytes inside the table's last chunk on disk (what a kill in
 the middle of the chunk's write leaves: part old, part new), in a copy of a short run on the
 stepped clock.
@@ -62,7 +64,7 @@ def test_a_torn_events_table_is_read_up_to_the_tear(run_file: Path, tmp_path: Pa
     before = torn_copy(run_file, p, "events/kind")
     r = daq("inspect", str(p), cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    assert f"torn: the last {rows - before} rows of /events" in r.stdout
+    assert f"torn: the last {rows - before} rows of /events are in a chunk that fails" in r.stdout
     assert f"run: {POSTURES} of {POSTURES} planned postures completed" in r.stdout
     r = daq("report", str(p), "--out", "report", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
@@ -102,3 +104,22 @@ def test_a_torn_posture_before_the_last_is_damage(run_file: Path, tmp_path: Path
     with pytest.raises(InputError) as info:
         read_run(p)
     assert info.value.key == "/postures/joints" and "checksum" in info.value.message
+
+
+def test_a_resumed_run_measures_the_torn_posture_again(tmp_path: Path) -> None:
+    r = daq(
+        "run", str(CAMPAIGN), "--out", "run.h5", "--set", "postures.count=20", "-q",
+        "--set", "identify.enabled=false", cwd=tmp_path,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    p = tmp_path / "run.h5"
+    with h5py.File(p, "r+") as f:
+        f.attrs["state"] = "stopped"  # as a run stopped after its last posture
+    torn_copy(p, tmp_path / "torn.h5", "postures/joints")
+    r = daq("run", "--resume", "torn.h5", "-q", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "the last row of /postures is in a chunk that fails its checksum" in r.stderr
+    data = read_run(tmp_path / "torn.h5")
+    assert len(data.valid) == 20 and data.valid.all()
+    with h5py.File(tmp_path / "torn.h5", "r") as f:
+        assert f.attrs["state"] == "complete"

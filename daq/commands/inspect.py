@@ -82,6 +82,7 @@ def _rms(r: dict[str, float | None]) -> str:
 
 def _print_run(s: Any, path: Path) -> None:
     from daq.console import shown
+    from daq.runfile import torn_text
 
     planned = "?" if s.planned is None else str(s.planned)
     skipped = sum(s.skipped.values()) if s.skipped else 0
@@ -120,10 +121,7 @@ def _print_run(s: Any, path: Path) -> None:
         state += f"; last row written {_utc(last)} ({_seconds(max(ago, 0.0))} ago)"
     print(f"  state: {state}")
     for table, rows in s.torn.items():
-        print(
-            f"  torn: the last {rows} rows of /{table} are in a chunk that fails its checksum "
-            "(torn when its writer was killed): left out of the counts above"
-        )
+        print(f"  torn: {torn_text(table, rows)}: left out of the counts above")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -22,6 +22,7 @@ from calib.parameters import units_of
 from calib.statistics import COMPONENTS, ErrorStats
 from daq.identification_report import IdentifyReport
 from daq.report.data import CHANNELS, Events
+from daq.runfile import torn_text
 from daq.tables import TABLE_DIGITS, TO_HUMAN
 
 MAX_EVENT_ROWS = 500
@@ -232,10 +233,8 @@ def events_table(events: Events) -> str:
     more = events.total - n
     tail = f"<p>and {more} more events not listed.</p>" if more > 0 else ""
     if events.torn:
-        tail += (
-            f"<p>The last {events.torn} rows of /events are in a chunk that fails its checksum "
-            "(torn when the writer was killed) and are left out.</p>"
-        )
+        said = torn_text("events", events.torn)
+        tail += f"<p>{text(said[0].upper() + said[1:])}: left out.</p>"
     return out + '<table id="events" class="compact">' + "".join(rows) + "</table>" + tail
 
 
