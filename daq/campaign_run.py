@@ -41,7 +41,7 @@ from daq.observers import RunObserver
 from daq.recorder import Column, Layout, Recorder, can_columns, event_columns, serial_columns
 from daq.recovery import approach
 from daq.run_control import RunControl
-from daq.runfile import RunData, read_run
+from daq.runfile import RunData, read_rows, read_run, table_extent, torn_text
 from daq.runtime import (
     POSTURE_COLUMNS,
     CampaignRuntime,
@@ -172,6 +172,7 @@ def layout(campaign: Campaign, transports: dict[str, str], truth: str | None) ->
         "state": "running",
         "clock_ratio": math.nan,
         "sim_counts": "{}",
+        "resumed": 0,  # how many times the run was resumed (a replay refuses a resumed run)
     }
     return Layout(strings=strings, posture_columns=POSTURE_COLUMNS, tables=tables, attrs=attrs)
 
@@ -238,6 +239,10 @@ async def execute(
             # another daq run writing it holds the lock: refused before anything is touched
             os.close(lock_run_file(out))
             rec = Recorder.reopen(out, lay)
+            resumed = rec.f.attrs.get("resumed", 0)
+            rec.set_attr(
+                "resumed", int(resumed) + 1 if isinstance(resumed, int | np.integer) else 1
+            )
         else:
             rec = Recorder.create(out, lay)
             _record_plan(rec, plan)
@@ -461,9 +466,21 @@ def _recorded_plan(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             )
         except KeyError:
             raise InputError(str(path), "/plan", "missing: not a run file of daq run") from None
-        # the rows every column has (a writer killed between two columns' writes)
+        # the rows every column has (a writer killed between two columns' writes); a torn
+        # tail (the chunk a killed writer was writing) leaves the plan incomplete
+        for table, columns in (
+            ("plan/postures", {"pose": pose}),
+            ("plan/setpoints", {"move": move, "sliders": sliders}),
+        ):
+            n, torn = table_extent(columns)
+            if torn:
+                raise InputError(str(path), "/" + table, torn_text(table, torn) + ": incomplete")
         n = min(move.shape[0], sliders.shape[0])
-        return pose[()], move[:n], sliders[:n]
+        return (
+            read_rows(pose, pose.shape[0], path),
+            read_rows(move, n, path),
+            read_rows(sliders, n, path),
+        )
 
 
 def recorded_text(path: Path, key: str) -> str:

@@ -41,7 +41,16 @@ import h5py
 import numpy as np
 
 from calib import InputError
-from daq.runfile import FORMAT, FORMAT_VERSION, LIBVER, POSTURE_FIELDS, intact_table, torn_text
+from daq.runfile import (
+    FORMAT,
+    FORMAT_VERSION,
+    LIBVER,
+    POSTURE_FIELDS,
+    posture_count,
+    read_rows,
+    table_extent,
+    torn_text,
+)
 from daq.safe_write import OutputError, temp_path_for
 from drivers.stepped import stepped_loop
 
@@ -336,19 +345,20 @@ class Recorder:
 
             def copy_rows(rec: Recorder) -> None:
                 for name, cols in tables.items():
-                    # the rows every column has (a writer killed between two columns' writes
-                    # leaves the later columns shorter), up to a chunk it left torn
                     columns = {c.name: old[f"{name}/{c.name}"] for c in cols}
-                    n = min(int(d.shape[0]) for d in columns.values())
-                    rows, torn = intact_table(columns, n)
-                    if torn:
-                        log.warning("%s: %s: left out", path, torn_text(name, torn))
-                    n -= torn
+                    if name == "postures":  # the completed postures (as `read_run` counts)
+                        n = posture_count(old["postures"], path)
+                    else:
+                        # the rows every column has (a writer killed between two columns' writes
+                        # leaves the later columns shorter), before a torn tail
+                        n, torn = table_extent(columns)
+                        if torn:
+                            log.warning("%s: %s: left out", path, torn_text(name, torn))
                     for c in cols:
                         ds = rec.f[f"{name}/{c.name}"]
                         ds.resize((n, *c.shape))
                         if n:
-                            ds[:n] = rows[c.name]
+                            ds[:n] = read_rows(columns[c.name], n, path)
                     (rec.postures if name == "postures" else rec.tables[name]).n = n
 
             return cls.create(path, copied, flush_interval_s=flush_interval_s, fill=copy_rows)

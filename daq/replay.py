@@ -48,7 +48,7 @@ from calib import InputError
 from daq.campaign_run import Outcome, execute
 from daq.hdf5_guard import call_with_deadline
 from daq.recorded_run import RecordedCampaign
-from daq.runfile import intact_rows, intact_table
+from daq.runfile import posture_count, read_rows, table_extent, torn_text
 from daq.safe_write import atomic_output
 from drivers.clock import Clock, ScaledClock
 from drivers.replay_transport import Recorded, ReplayCan, ReplaySerial
@@ -72,6 +72,8 @@ class Recording:
     wall_speed: float
     stepped: bool
     start_clock: float  # when the original's runtime started (its /events "start")
+    # rows left out at the end of a table for a torn tail (the chunk a killed writer was writing)
+    left_out: dict[str, int] = dataclasses.field(default_factory=dict)
 
 
 def read_recording(path: Path, transports: dict[str, str]) -> Recording:
@@ -89,26 +91,39 @@ def _read_recording(path: Path, transports: dict[str, str]) -> Recording:
             )
         wm = json.loads(f.attrs["wall_map"])
         start_clock = 0.0
+        left_out: dict[str, int] = {}
+        resumed = f.attrs.get("resumed")
+        if isinstance(resumed, int | np.integer) and resumed > 0:
+            raise InputError(str(path), "/events", "a resumed run cannot be replayed")
         if "events/kind" in f and "events/t_clock" in f:
-            # (up to a chunk that fails its checksum: the one a killed writer was rewriting)
-            n = min(f["events/kind"].shape[0], f["events/t_clock"].shape[0])
-            ev = intact_table({"kind": f["events/kind"], "t_clock": f["events/t_clock"]}, n)[0]
-            starts = np.flatnonzero(ev["kind"] == b"start")
+            # the rows before a torn tail (the chunk a killed writer was writing)
+            n, torn = table_extent(_columns(f["events"]))
+            if torn:
+                left_out["events"] = torn
+                if resumed is None:  # (a file from before the attribute: its events tell)
+                    raise InputError(
+                        str(path),
+                        "/events",
+                        f"{torn_text('events', torn)}: whether the run was resumed cannot be "
+                        "told, and a resumed run cannot be replayed",
+                    )
+            kinds = f["events/kind"][:n]
+            starts = np.flatnonzero(kinds == b"start")
             if starts.size:
-                start_clock = float(ev["t_clock"][int(starts[0])])
-            if b"resume" in set(ev["kind"].tolist()):
+                start_clock = float(f["events/t_clock"][int(starts[0])])
+            if b"resume" in set(kinds.tolist()):
                 raise InputError(str(path), "/events", "a resumed run cannot be replayed")
         for name, kind in transports.items():
             key = f"raw/{kind}/{name}"
             if key not in f:
                 raise InputError(str(path), "/" + key, "missing: no traffic was recorded")
             g = f[key]
-            # the rows every column has: a writer killed between two columns' writes (they are
-            # written a column per turn of its loop) leaves the later ones shorter
-            n = min((g[c].shape[0] for c in g), default=0)
-            cols = {c: intact_rows(g[c], n) for c in g}  # (a torn last chunk left out)
-            n = min((len(v) for v in cols.values()), default=0)
-            cols = {c: v[:n] for c, v in cols.items()}
+            # the rows every column has (a writer killed between two columns' writes, a column
+            # per turn of its loop, leaves the later ones shorter) before a torn tail
+            n, torn = table_extent(_columns(g))
+            if torn:
+                left_out[key] = torn
+            cols = {c: g[c][:n] for c in g}
             if kind == "can" and "stamp" not in cols:
                 raise InputError(str(path), f"/{key}/stamp", "missing: frames without stamps")
             flags = cols.get("flags", np.zeros(len(cols["t_clock"]), dtype=np.uint8))
@@ -146,7 +161,12 @@ def _read_recording(path: Path, transports: dict[str, str]) -> Recording:
         float(wm["speed"]),
         bool(wm.get("stepped")),
         start_clock,
+        left_out,
     )
+
+
+def _columns(g: h5py.Group) -> dict[str, h5py.Dataset]:
+    return {k: v for k, v in g.items() if isinstance(v, h5py.Dataset) and v.ndim >= 1}
 
 
 def replay_clock(recording: Recording, speed: float | str) -> Clock:
@@ -317,10 +337,11 @@ def _compare_postures(original: Path, replayed: Path) -> dict[str, Any]:
         h5py.File(original, "r", swmr=True, libver=("v110", "v114")) as fa,
         h5py.File(replayed, "r", swmr=True, libver=("v110", "v114")) as fb,
     ):
-        a, b = _posture_rows(fa["postures"]), _posture_rows(fb["postures"])
+        (na, a), (nb, b) = (
+            _posture_rows(fa["postures"], original),
+            _posture_rows(fb["postures"], replayed),
+        )
         names = sorted(set(a) | set(b))
-        na = len(next(iter(a.values()))) if a else 0
-        nb = len(next(iter(b.values()))) if b else 0
         n = min(na, nb)
         differ: dict[int, list[str]] = {}
         missing = [k for k in names if k not in a or k not in b]
@@ -341,12 +362,11 @@ def _compare_postures(original: Path, replayed: Path) -> dict[str, Any]:
     }
 
 
-def _posture_rows(g: h5py.Group) -> dict[str, np.ndarray]:
-    """The posture rows every column of `/postures` has intact: a posture a killed writer was
-    writing (left in some columns only, or torn in one) is left out, as `read_run` leaves it."""
-    columns = {k: g[k] for k in g if isinstance(g[k], h5py.Dataset) and g[k].ndim >= 1}
-    n = min((ds.shape[0] for ds in columns.values()), default=0)
-    return intact_table(columns, n)[0]
+def _posture_rows(g: h5py.Group, path: Path) -> tuple[int, dict[str, np.ndarray]]:
+    """How many postures were completed (`posture_count`, as `read_run` counts them: a posture
+    a killed writer was writing is left out), and their rows of every dataset of `/postures`."""
+    n = posture_count(g, path)
+    return n, {k: read_rows(v, n, path) for k, v in _columns(g).items()}
 
 
 def _same_rows(x: np.ndarray, y: np.ndarray) -> np.ndarray:

@@ -39,7 +39,7 @@ import numpy as np
 
 from calib import InputError
 from daq.hdf5_guard import call_with_deadline
-from daq.runfile import H5_ERRORS, h5_reason, intact_table, open_run_file
+from daq.runfile import H5_ERRORS, h5_reason, open_run_file, posture_count, table_extent
 
 RUNTIME = "runtime"  # the source of the runtime's own events
 
@@ -149,21 +149,22 @@ class _Events:
 
 def _events(f: h5py.File, path: Path) -> _Events:
     cols = {"t_clock": ("f", 1), "t_host": ("f", 1), "kind": ("S", 1), "source": ("S", 1)}
-    ds, n = _columns(f, "events", {**cols, "detail": ("S", 1)}, path)
+    ds, _ = _columns(f, "events", {**cols, "detail": ("S", 1)}, path)
     out = _Events()
+    # the rows before a torn tail (the chunk a killed writer was writing) of any column
+    n, out.torn = _extent(f, "events", path)
     for a in range(0, n, EVENT_CHUNK):
         b = min(a + EVENT_CHUNK, n)
-        rows, torn = _table_rows(ds, a, b, path)
-        if torn:  # the rest from the first chunk that fails its checksum on: left out
-            out.torn = n - (b - torn)
-        kinds, sources = _texts(rows["kind"]), _texts(rows["source"])
+        kinds, sources = (
+            _texts(_rows(ds["kind"], a, b, path)),
+            _texts(_rows(ds["source"], a, b, path)),
+        )
         mine = [i for i, s in enumerate(sources) if s == RUNTIME]
         if not mine:
             out.health.update(k for k in kinds if k != "Recovered")
-            if torn:
-                break
             continue
-        t_clock, t_host, details = rows["t_clock"], rows["t_host"], rows["detail"]
+        t_clock, t_host = _rows(ds["t_clock"], a, b, path), _rows(ds["t_host"], a, b, path)
+        details = _rows(ds["detail"], a, b, path)
         for i, (kind, source) in enumerate(zip(kinds, sources, strict=True)):
             if source != RUNTIME:
                 if kind != "Recovered":
@@ -178,48 +179,42 @@ def _events(f: h5py.File, path: Path) -> _Events:
                 found, action = _kinds(bytes(details[i]).decode("utf-8", "replace"))
                 out.faults.update(set(found))
                 out.actions[action] += 1
-        if torn:
-            break
     return out
 
 
-def _intact_postures(f: h5py.File, n: int, path: Path) -> int:
-    """Of the first `n` posture rows, those every column of `/postures` has intact: a posture
-    torn in one column when its writer was killed was not completed (as `read_run` counts)."""
+def _extent(f: h5py.File, group: str, path: Path) -> tuple[int, int]:
+    """The rows every column of a growing table has before a torn tail, and how many were left
+    out for it (`daq.runfile.table_extent`, over every column of the table)."""
     try:
-        g = f["postures"]
+        g = f[group]
         columns = {k: g[k] for k in g if isinstance(g[k], h5py.Dataset) and g[k].ndim >= 1}
+        return table_extent(columns)
     except H5_ERRORS as exc:
-        raise InputError(str(path), "/postures", f"cannot be read ({h5_reason(exc)})") from None
-    n = min([n, *(ds.shape[0] for ds in columns.values())])
-    return n - _table_rows(columns, 0, n, path)[1]
-
-
-def _table_rows(
-    ds: dict[str, h5py.Dataset], a: int, b: int, path: Path
-) -> tuple[dict[str, np.ndarray], int]:
-    """Rows [a, b) of a growing table's columns up to the first chunk that fails its checksum
-    (`daq.runfile.intact_table`), and how many were left out for that."""
-    try:
-        return intact_table(ds, b, a)
-    except H5_ERRORS as exc:
-        name = next(iter(ds.values())).parent.name
-        raise InputError(str(path), name, f"cannot be read ({h5_reason(exc)})") from None
+        raise InputError(str(path), "/" + group, f"cannot be read ({h5_reason(exc)})") from None
 
 
 def _last_of_sessions(
     f: h5py.File, group: str, bounds: list[float], path: Path
 ) -> tuple[list[tuple[float, float] | None], int]:
     """(t_clock, t_host) of the last row of a table, appended in time order, before each of
-    `bounds` (host times); and how many rows at its end were left out, from the first chunk that
-    fails its checksum on."""
-    ds, n = _columns(f, group, {"t_clock": ("f", 1), "t_host": ("f", 1)}, path)
-    rows, torn = _table_rows(ds, 0, n, path)
-    t_clock, t_host = rows["t_clock"], rows["t_host"]
+    `bounds` (host times), by bisection (a table of setpoints is not read whole), among the rows
+    before a torn tail; and how many rows that left out."""
+    ds, _ = _columns(f, group, {"t_clock": ("f", 1), "t_host": ("f", 1)}, path)
+    n, torn = _extent(f, group, path)
     out: list[tuple[float, float] | None] = []
     for h in bounds:
-        lo = int(np.searchsorted(t_host, h, side="left"))  # first row at or after h
-        out.append(None if lo == 0 else (float(t_clock[lo - 1]), float(t_host[lo - 1])))
+        lo, hi = 0, n  # first row at or after h
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if float(_rows(ds["t_host"], mid, mid + 1, path)[0]) < h:
+                lo = mid + 1
+            else:
+                hi = mid
+        if lo == 0:
+            out.append(None)
+        else:
+            tc = float(_rows(ds["t_clock"], lo - 1, lo, path)[0])
+            out.append((tc, float(_rows(ds["t_host"], lo - 1, lo, path)[0])))
     return out, torn
 
 
@@ -359,7 +354,12 @@ def _summary(path: Path) -> RunSummary:
             },
             path,
         )
-        n = _intact_postures(f, n, path)
+        try:  # (less a posture torn when its writer was killed)
+            n = min(n, posture_count(f["postures"], path))
+        except InputError:
+            raise
+        except H5_ERRORS as exc:
+            raise InputError(str(path), "/postures", f"cannot be read ({h5_reason(exc)})") from None
         p = {name: _rows(d, 0, n, path) for name, d in cols.items()}
         ev = _events(f, path)
         bounds = [h for _, h in ev.starts[1:]] + [math.inf]

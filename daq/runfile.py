@@ -14,12 +14,13 @@ can hang the HDF5 library, which is why every read runs with a deadline (`daq.hd
 A file whose consistency flags say a writer has it open is read as a SWMR reader, and only then
 (a SWMR reader skips HDF5's check of a truncated file).
 
-A killed writer can leave the chunk it was writing torn (part old, part new bytes): the recorder
-writes a posture row as a chunk of its own, and the other growing tables in chunks of rows. A
-posture column whose only failing chunk is its last holds the posture being written, which never
-completed: it is left out, as a posture missing from some columns is. The readers of the other
-tables take their rows up to the first failing chunk (`intact_table`) and say how many they left
-out. A failing chunk anywhere else in a posture column is damage, and refused.
+A killed writer can leave the chunk it was writing at the end of a growing table torn (part old,
+part new bytes): the recorder writes a posture row as a chunk of its own, and the other growing
+tables in chunks of rows. A required posture column whose last row fails its checksum holds the
+posture being written, which never completed: it is left out, as a posture missing from some
+columns is (`posture_count`, which every reader uses). The readers of the other tables take the
+rows before a torn tail (`table_extent`) and say how many they left out. A failing chunk before
+the last readable one is damage, and refused (`read_rows`).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from __future__ import annotations
 import dataclasses
 import datetime as dt
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -173,44 +174,77 @@ def _geometry(f: h5py.File, key: str, path: Path) -> Geometry:
         raise InputError(str(path), where, exc.message) from None
 
 
-def intact_rows(ds: h5py.Dataset, n: int, start: int = 0) -> np.ndarray:
-    """Rows [start, n) of a growing table's column, or those before the first chunk that fails
-    its checksum: the chunk a killed writer was rewriting as it appended rows to it can be torn
-    (the kernel stops a multi-page write at a page when the process is killed); what came before
-    it is intact."""
+def is_checksum_failure(exc: BaseException) -> bool:
+    """Whether an HDF5 read failed because a chunk's data fail their checksum."""
+    return isinstance(exc, OSError) and "filter returned failure" in str(exc)
+
+
+def readable_rows(ds: h5py.Dataset, n: int) -> int:
+    """Of the first `n` rows of a growing table's column, those before its torn tail: `n` when
+    the chunk that holds row n - 1 passes its checksum, else the start of the run of chunks up
+    to it that fail theirs. A killed writer can leave the chunk it was writing at the end torn
+    (part old, part new bytes: the kernel stops a multi-page write at a page); a failing chunk
+    before the last readable one is damage, for the full read to refuse. Only the last chunks
+    are read."""
+    step = ds.chunks[0] if ds.chunks else None
+    end = n
+    while end > 0:
+        start = (end - 1) // step * step if step else 0
+        try:
+            ds[start:end]
+        except OSError as exc:
+            if not is_checksum_failure(exc):
+                raise
+            end = start
+            continue
+        break
+    return end
+
+
+def table_extent(columns: Mapping[str, h5py.Dataset]) -> tuple[int, int]:
+    """The rows every column of a growing table has, before a torn tail in any of them
+    (`readable_rows`); and how many of the rows every column has were left out for that (a
+    writer killed between two columns' writes leaves the later columns shorter: those rows are
+    not counted as left out)."""
+    n = min((int(ds.shape[0]) for ds in columns.values()), default=0)
+    m = min((readable_rows(ds, n) for ds in columns.values()), default=0)
+    return m, n - m
+
+
+def _guarded(call: Any, path: Path, key: str) -> Any:
+    """`call()`, with an HDF5 error told as an InputError at `key`."""
     try:
-        return np.asarray(ds[start:n])
-    except OSError:
-        step = ds.chunks[0] if ds.chunks else max(n - start, 1)
-        parts = []
-        a = start
-        while a < n:
-            b = min((a // step + 1) * step, n)  # to the end of the chunk that holds row a
-            try:
-                parts.append(np.asarray(ds[a:b]))
-            except OSError:
-                break
-            a = b
-        return np.concatenate(parts) if parts else np.zeros((0, *ds.shape[1:]), ds.dtype)
+        return call()
+    except InputError:
+        raise
+    except H5_ERRORS as exc:
+        raise InputError(str(path), key, f"cannot be read ({h5_reason(exc)})") from None
 
 
-def intact_table(
-    columns: Mapping[str, h5py.Dataset], n: int, start: int = 0
-) -> tuple[dict[str, np.ndarray], int]:
-    """Rows [start, n) of a growing table's columns, up to the first row some column cannot give
-    intact (`intact_rows`); and how many of them were left out for that."""
-    out = {k: intact_rows(ds, n, start) for k, ds in columns.items()}
-    m = min((len(v) for v in out.values()), default=0)
-    return {k: v[:m] for k, v in out.items()}, (n - start) - m
+def posture_count(grp: h5py.Group, path: Path, names: Sequence[str] | None = None) -> int:
+    """The completed postures of `/postures`: the rows every required column has (a posture
+    a killed writer was writing is in some columns only, or its row is torn in one: a row is a
+    chunk of its own), InputError for a failing chunk anywhere else (damage)."""
+    names = names if names is not None else [*POSTURE_FIELDS, "valid"]
+    columns = {k: grp[k] for k in names if k in grp and isinstance(grp[k], h5py.Dataset)}
+    n, lost = table_extent(columns)
+    if lost > 1 or (
+        lost and any(ds.chunks is None or ds.chunks[0] != 1 for ds in columns.values())
+    ):
+        torn = next(k for k, ds in columns.items() if readable_rows(ds, n + lost) < n + lost)
+        raise InputError(
+            str(path), f"/postures/{torn}", "its data fail their checksum: the file is damaged"
+        )
+    return n
 
 
 def torn_text(table: str, rows: int) -> str:
-    """What was left out of a table for a torn chunk (`intact_table`), as a clause."""
-    what = "row of /{} is" if rows == 1 else f"{rows} rows of /{{}} are"
-    return (
-        f"the last {what.format(table)} in a chunk that fails its checksum (torn when its "
-        "writer was killed)"
-    )
+    """What was left out of a table for its torn tail (`table_extent`), as a clause."""
+    if rows == 1:
+        said = f"the last row of /{table} fails its checksum"
+    else:
+        said = f"the last {rows} rows of /{table} fail their checksum"
+    return said + " (a chunk torn when its writer was killed)"
 
 
 def open_run_file(path: Path) -> h5py.File:
@@ -293,7 +327,8 @@ def _check_header(f: h5py.File, path: Path) -> None:
         )
 
 
-def _posture_array(grp: h5py.Group, name: str, cols: int | None, path: Path) -> np.ndarray:
+def _posture_column(grp: h5py.Group, name: str, cols: int | None, path: Path) -> h5py.Dataset:
+    """A required posture column, checked (type and shape) but not read."""
     key = f"/postures/{name}"
     ds = _get(grp, name, path, key)
     if ds is None:
@@ -313,33 +348,21 @@ def _posture_array(grp: h5py.Group, name: str, cols: int | None, path: Path) -> 
             raise InputError(str(path), key, f"must be boolean, found {_dtype_name(ds.dtype)}")
     elif ds.dtype.kind not in "fiu":
         raise InputError(str(path), key, f"must be numbers, found {_dtype_name(ds.dtype)}")
+    return ds
+
+
+def read_rows(ds: h5py.Dataset, n: int, path: Path) -> np.ndarray:
+    """The first `n` rows of a dataset; InputError naming it when they cannot be read (a chunk
+    that fails its checksum: damage)."""
     try:
-        return np.asarray(ds[()])
+        return np.asarray(ds[:n])
     except H5_ERRORS as exc:
         reason = h5_reason(exc)
         if ds.fletcher32 and "filter" in reason:
-            rows = _written_when_killed(ds)
-            if rows is not None:
-                return rows
             reason = "its data fail their checksum: the file is damaged"
         else:
             reason = f"cannot be read ({reason})"
-        raise InputError(str(path), key, reason) from None
-
-
-def _written_when_killed(ds: h5py.Dataset) -> np.ndarray | None:
-    """A growing column (the recorder's) whose only chunk that fails its checksum is its last:
-    the posture a killed writer was writing (torn mid-write; it never completed), left out - its
-    rows before it; None for any other damage."""
-    if ds.maxshape[0] is not None or not ds.chunks:
-        return None
-    n = ds.shape[0]
-    last = (n - 1) // ds.chunks[0] * ds.chunks[0] if n else 0
-    try:
-        rows = intact_rows(ds, n)
-    except H5_ERRORS:
-        return None
-    return rows if len(rows) == last else None
+        raise InputError(str(path), ds.name, reason) from None
 
 
 def _dtype_name(dtype: np.dtype) -> str:
@@ -361,18 +384,20 @@ def _read_run(path: Path) -> RunData:
             raise InputError(str(path), "/postures", "missing group")
         if not isinstance(grp, h5py.Group):
             raise InputError(str(path), "/postures", "must be a group, found a dataset")
-        arrays: dict[str, np.ndarray] = {}
-        for name, (cols, _) in {**POSTURE_FIELDS, "valid": (None, "")}.items():
-            arrays[name] = _posture_array(grp, name, cols, path)
+        columns = {
+            name: _posture_column(grp, name, cols, path)
+            for name, (cols, _) in {**POSTURE_FIELDS, "valid": (None, "")}.items()
+        }
         # a writer stopped while it wrote a posture (a column at a time) leaves that row in some
-        # columns only: it was not completed and is left out; any other difference is refused
-        lengths = {name: a.shape[0] for name, a in arrays.items()}
-        n = min(lengths.values())
-        if max(lengths.values()) > n + 1:
+        # columns only, or torn in one: it was not completed and is left out (`posture_count`);
+        # any other difference is refused
+        lengths = {name: ds.shape[0] for name, ds in columns.items()}
+        if max(lengths.values()) > min(lengths.values()) + 1:
             first = next(iter(lengths.values()))
             name, rows = next((k, r) for k, r in lengths.items() if r != first)
             raise InputError(str(path), f"/postures/{name}", f"has {rows} rows, expected {first}")
-        arrays = {name: a[:n] for name, a in arrays.items()}
+        n = _guarded(lambda: posture_count(grp, path, list(columns)), path, "/postures")
+        arrays = {name: read_rows(ds, n, path) for name, ds in columns.items()}
         sim = _get(f, "sim", path, "/sim")
         truth = None
         if isinstance(sim, h5py.Group) and _get(sim, "truth", path, "/sim/truth") is not None:

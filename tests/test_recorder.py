@@ -20,7 +20,7 @@ import pytest
 
 from daq.recorder import CHUNK_ROWS, Column, Layout, Recorder, can_columns, event_columns
 from daq.report.data import read_extras
-from daq.runfile import intact_rows, read_run
+from daq.runfile import read_run, readable_rows
 from drivers.stepped import SteppedLoop
 from tests.conftest import EXAMPLE
 
@@ -342,7 +342,8 @@ def test_sigkill_during_stepwise_writes_keeps_every_completed_posture(
     with h5py.File(p, "r", swmr=True, libver=("v110", "v114")) as f:
         shapes = [f[f"raw/can/bus/{c.name}"].shape[0] for c in can_columns()]
         rows = min(shapes)
-        ids = intact_rows(f["raw/can/bus/id"], rows)  # (the chunk being rewritten may be torn)
+        # (the chunk being rewritten may be torn: the rows before it)
+        ids = f["raw/can/bus/id"][: readable_rows(f["raw/can/bus/id"], rows)]
     assert rows >= 400 * (done + 1), (seen, shapes)  # every posture's frames came before it
     # the frames of every posture reported done are there, but for those of the raw table's
     # last chunk when the kill tore it (at most a chunk's rows)

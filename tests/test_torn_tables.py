@@ -64,14 +64,19 @@ def test_a_torn_events_table_is_read_up_to_the_tear(run_file: Path, tmp_path: Pa
     before = torn_copy(run_file, p, "events/kind")
     r = daq("inspect", str(p), cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    assert f"torn: the last {rows - before} rows of /events are in a chunk that fails" in r.stdout
+    assert f"torn: the last {rows - before} rows of /events fail their checksum" in r.stdout
     assert f"run: {POSTURES} of {POSTURES} planned postures completed" in r.stdout
     r = daq("report", str(p), "--out", "report", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     page = (tmp_path / "report" / "index.html").read_text()
-    assert f"The last {rows - before} rows of /events are in a chunk that fails" in page
+    assert f"The last {rows - before} rows of /events fail their checksum" in page
     r = daq("replay", str(p), "--out", "replay.h5", "--no-identify", cwd=tmp_path)
-    assert r.returncode == 0, r.stderr
+    assert r.returncode == 0, r.stderr  # (the file says it was not resumed: root attribute)
+    assert f"original: the last {rows - before} rows of /events fail" in r.stdout
+    with h5py.File(p, "r+") as f:
+        del f.attrs["resumed"]  # a file from before the attribute: its events must tell
+    r = daq("replay", str(p), "--out", "replay2.h5", "--no-identify", cwd=tmp_path)
+    assert r.returncode == 2 and "whether the run was resumed cannot be told" in r.stderr
 
 
 def test_a_torn_trajectory_table_is_read_up_to_the_tear(run_file: Path, tmp_path: Path) -> None:
@@ -81,7 +86,7 @@ def test_a_torn_trajectory_table_is_read_up_to_the_tear(run_file: Path, tmp_path
     before = torn_copy(run_file, p, "trajectory/t_host")
     r = daq("inspect", str(p), cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    assert f"torn: the last {rows - before} rows of /trajectory" in r.stdout
+    assert f"torn: the last {rows - before} rows of /trajectory fail their checksum" in r.stdout
 
 
 def test_the_posture_being_written_when_killed_is_left_out(run_file: Path, tmp_path: Path) -> None:
@@ -116,10 +121,55 @@ def test_a_resumed_run_measures_the_torn_posture_again(tmp_path: Path) -> None:
     with h5py.File(p, "r+") as f:
         f.attrs["state"] = "stopped"  # as a run stopped after its last posture
     torn_copy(p, tmp_path / "torn.h5", "postures/joints")
-    r = daq("run", "--resume", "torn.h5", "-q", cwd=tmp_path)
+    r = daq("run", "--resume", "torn.h5", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    assert "the last row of /postures is in a chunk that fails its checksum" in r.stderr
+    assert "20 of 20 postures, 20 valid" in r.stdout
     data = read_run(tmp_path / "torn.h5")
     assert len(data.valid) == 20 and data.valid.all()
     with h5py.File(tmp_path / "torn.h5", "r") as f:
-        assert f.attrs["state"] == "complete"
+        assert f.attrs["state"] == "complete" and f.attrs["resumed"] == 1
+        kinds, details = f["events/kind"][()].tolist(), f["events/detail"][()].tolist()
+    assert details[kinds.index(b"resume")] == b"continuing at posture 20"
+
+
+@pytest.mark.parametrize("chunk", [-1, 1])
+def test_a_torn_row_of_an_extra_posture_column_where_all_have_it_is_damage(
+    run_file: Path, tmp_path: Path, chunk: int
+) -> None:
+    # the recorder writes a posture's extra columns first, the required ones last: a kill in
+    # the middle of an extra column's write leaves the required columns without that row, so a
+    # torn extra row that every required column has is damage, for every reader
+    p = tmp_path / "run.h5"
+    torn_copy(run_file, p, "postures/quality", chunk=chunk)
+    for args in (["inspect", str(p)], ["report", str(p), "--out", "r"], ["replay", str(p)]):
+        if args[0] == "replay":
+            args += ["--out", "replay.h5", "--no-identify"]
+        r = daq(*args, cwd=tmp_path)
+        assert r.returncode == 2, (args, r.stdout, r.stderr)
+        assert "/postures/quality" in r.stderr and "checksum" in r.stderr, (args, r.stderr)
+
+
+def test_a_torn_last_posture_in_a_chunk_of_many_rows_is_damage(
+    run_file: Path, tmp_path: Path
+) -> None:
+    # a file written with postures in chunks of many rows (before a row was a chunk): a torn
+    # last chunk takes completed postures with it; that is refused as damage, not cut short
+    p = tmp_path / "run.h5"
+    with h5py.File(run_file, "r") as src, h5py.File(p, "w") as dst:
+        for k, v in src.attrs.items():
+            dst.attrs[k] = v
+        for name in src:
+            if name != "postures":
+                src.copy(src[name], dst, name)
+        g = dst.create_group("postures")
+        for k, ds in src["postures"].items():
+            g.create_dataset(
+                k, data=ds[()], chunks=(2, *ds.shape[1:]), maxshape=(None, *ds.shape[1:]),
+                fletcher32=True,
+            )  # fmt: skip
+    torn_copy(p, tmp_path / "torn.h5", "postures/joints")
+    with pytest.raises(InputError) as info:
+        read_run(tmp_path / "torn.h5")
+    assert info.value.key == "/postures/joints" and "checksum" in info.value.message
+    r = daq("inspect", "torn.h5", cwd=tmp_path)
+    assert r.returncode == 2 and "/postures/joints" in r.stderr

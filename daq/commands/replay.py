@@ -111,6 +111,8 @@ def run(args: argparse.Namespace) -> int:
         "commands": compare_commands(recording.sent, result.players),
         "lateness_s": lateness(result.players),
         "calibration": identified,
+        # rows of the original left out at the end of a table for a torn tail
+        "left_out": recording.left_out,
     }
     save_summary(out, summary)
     _print(summary, out)
@@ -124,6 +126,8 @@ def _original_clock(recording: Any) -> float:
 
 
 def _print(summary: dict[str, Any], out: Path) -> None:
+    from daq.runfile import torn_text
+
     p = summary["postures"]
     lines = [
         f"{out}: replay of {summary['original']} at speed {summary['speed']}"
@@ -153,6 +157,8 @@ def _print(summary: dict[str, Any], out: Path) -> None:
         f"records delivered late by p50 {late['p50'] * 1e3:.3f} ms, p99 {late['p99'] * 1e3:.3f}"
         f" ms, max {late['max'] * 1e3:.3f} ms (clock time)"
     )
+    for table, rows in summary.get("left_out", {}).items():
+        lines.append(f"original: {torn_text(table, rows)}: left out")
     cal = summary["calibration"]
     if cal is not None:
         lines.append(

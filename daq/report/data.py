@@ -25,7 +25,7 @@ import numpy as np
 
 from calib import InputError
 from daq.hdf5_guard import call_with_deadline
-from daq.runfile import H5_ERRORS, h5_reason, intact_table, open_run_file
+from daq.runfile import H5_ERRORS, h5_reason, open_run_file, table_extent
 
 MAX_EVENTS = 100_000
 CHANNELS = ("joints", "lvdt", "alpha", "beta", "phi")
@@ -89,7 +89,12 @@ def _read(ds: h5py.Dataset, path: Path, key: str, limit: int | None = None) -> n
     try:
         return np.asarray(ds[:limit] if limit is not None else ds[()])
     except H5_ERRORS as exc:
-        raise InputError(str(path), key, f"cannot be read ({h5_reason(exc)})") from None
+        reason = h5_reason(exc)
+        if ds.fletcher32 and "filter" in reason:
+            reason = "its data fail their checksum: the file is damaged"
+        else:
+            reason = f"cannot be read ({reason})"
+        raise InputError(str(path), key, reason) from None
 
 
 def _numbers(
@@ -148,27 +153,22 @@ def _events(f: h5py.File, path: Path) -> Events | None:
         return None
     if not isinstance(grp, h5py.Group):
         raise InputError(str(path), "/events", "must be a group, found a dataset")
-    sizes = {}
     for name in (*EVENT_NUMBERS, *EVENT_TEXT):
         ds = _member(grp, name, path, f"/events/{name}")
         if ds is None:
             raise InputError(str(path), f"/events/{name}", "missing dataset")
         if not isinstance(ds, h5py.Dataset) or len(ds.shape) != 1:
             raise InputError(str(path), f"/events/{name}", "must be a 1-D dataset")
-        sizes[name] = ds.shape[0]
-    # the rows every column has: a writer killed between two columns' writes (a column per turn
-    # of its loop) leaves the later ones shorter
-    total = min(sizes.values())
-    n = min(total, MAX_EVENTS)
-    # the rows up to a chunk that fails its checksum (the one a killed writer was rewriting)
-    columns = {k: grp[k] for k in (*EVENT_NUMBERS, *EVENT_TEXT)}
+    # the rows every column has (a writer killed between two columns' writes, a column per turn
+    # of its loop, leaves the later ones shorter) before a torn tail of any column (the chunk a
+    # killed writer was writing): `table_extent`, over every column as `daq inspect` counts
     try:
-        torn = intact_table(columns, n)[1]
+        total, torn = table_extent(
+            {k: v for k, v in grp.items() if isinstance(v, h5py.Dataset) and v.ndim >= 1}
+        )
     except H5_ERRORS as exc:
         raise InputError(str(path), "/events", f"cannot be read ({h5_reason(exc)})") from None
-    n -= torn
-    if torn:
-        torn, total = total - n, n  # (every row from the torn chunk on is left out)
+    n = min(total, MAX_EVENTS)
     cols = {k: _numbers(grp, k, path, f"/events/{k}", None, (), n) for k in EVENT_NUMBERS}
     text = {k: _strings(grp, k, path, f"/events/{k}", None, n) for k in EVENT_TEXT}
     return Events(
