@@ -107,7 +107,7 @@ def _read_recording(path: Path, transports: dict[str, str]) -> Recording:
                         f"{torn_text('events', torn)}: whether the run was resumed cannot be "
                         "told, and a resumed run cannot be replayed",
                     )
-            kinds = f["events/kind"][:n]
+            kinds = read_rows(f["events/kind"], n, path)
             starts = np.flatnonzero(kinds == b"start")
             if starts.size:
                 start_clock = float(f["events/t_clock"][int(starts[0])])
@@ -123,7 +123,7 @@ def _read_recording(path: Path, transports: dict[str, str]) -> Recording:
             n, torn = table_extent(_columns(g))
             if torn:
                 left_out[key] = torn
-            cols = {c: g[c][:n] for c in g}
+            cols = {c: read_rows(g[c], n, path) for c in g}
             if kind == "can" and "stamp" not in cols:
                 raise InputError(str(path), f"/{key}/stamp", "missing: frames without stamps")
             flags = cols.get("flags", np.zeros(len(cols["t_clock"]), dtype=np.uint8))

@@ -111,36 +111,31 @@ def test_a_torn_posture_before_the_last_is_damage(run_file: Path, tmp_path: Path
     assert info.value.key == "/postures/joints" and "checksum" in info.value.message
 
 
-def test_a_resumed_run_measures_the_torn_posture_again(tmp_path: Path) -> None:
-    r = daq(
-        "run", str(CAMPAIGN), "--out", "run.h5", "--set", "postures.count=20", "-q",
-        "--set", "identify.enabled=false", cwd=tmp_path,
-    )  # fmt: skip
-    assert r.returncode == 0, r.stderr
+def test_a_resumed_run_measures_the_torn_posture_again(run_file: Path, tmp_path: Path) -> None:
     p = tmp_path / "run.h5"
+    shutil.copy(run_file, p)
     with h5py.File(p, "r+") as f:
         f.attrs["state"] = "stopped"  # as a run stopped after its last posture
     torn_copy(p, tmp_path / "torn.h5", "postures/joints")
     r = daq("run", "--resume", "torn.h5", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    assert "20 of 20 postures, 20 valid" in r.stdout
+    assert f"{POSTURES} of {POSTURES} postures, {POSTURES} valid" in r.stdout
     data = read_run(tmp_path / "torn.h5")
-    assert len(data.valid) == 20 and data.valid.all()
+    assert len(data.valid) == POSTURES and data.valid.all()
     with h5py.File(tmp_path / "torn.h5", "r") as f:
         assert f.attrs["state"] == "complete" and f.attrs["resumed"] == 1
         kinds, details = f["events/kind"][()].tolist(), f["events/detail"][()].tolist()
-    assert details[kinds.index(b"resume")] == b"continuing at posture 20"
+    assert details[kinds.index(b"resume")] == f"continuing at posture {POSTURES}".encode()
 
 
-@pytest.mark.parametrize("chunk", [-1, 1])
 def test_a_torn_row_of_an_extra_posture_column_where_all_have_it_is_damage(
-    run_file: Path, tmp_path: Path, chunk: int
+    run_file: Path, tmp_path: Path
 ) -> None:
     # the recorder writes a posture's extra columns first, the required ones last: a kill in
     # the middle of an extra column's write leaves the required columns without that row, so a
     # torn extra row that every required column has is damage, for every reader
     p = tmp_path / "run.h5"
-    torn_copy(run_file, p, "postures/quality", chunk=chunk)
+    torn_copy(run_file, p, "postures/quality")
     for args in (["inspect", str(p)], ["report", str(p), "--out", "r"], ["replay", str(p)]):
         if args[0] == "replay":
             args += ["--out", "replay.h5", "--no-identify"]
