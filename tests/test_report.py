@@ -15,6 +15,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+import time
 from collections import Counter
 from collections.abc import Iterator
 from html.parser import HTMLParser
@@ -350,8 +351,15 @@ def chromium() -> Iterator[Any]:
 
 def loaded(driver: Any, url: str) -> tuple[dict[str, tuple[bool, int, int]], list[dict[str, Any]]]:
     """Open `url`; each image's (complete, naturalWidth, naturalHeight) by src, and the console's
-    entries."""
+    entries. The page is waited for until its load is complete (at most 10 s): `get` can return
+    while it is still "interactive", a failed image's request not yet ended."""
     driver.get(url)
+    deadline = time.monotonic() + 10.0
+    while (
+        driver.execute_script("return document.readyState") != "complete"
+        and time.monotonic() < deadline
+    ):
+        time.sleep(0.05)
     ready, images = driver.execute_script(
         "return [document.readyState, Array.from(document.images).map("
         "i => [i.getAttribute('src'), i.complete, i.naturalWidth, i.naturalHeight])]"
