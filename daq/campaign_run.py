@@ -468,6 +468,7 @@ def _recorded_plan(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             raise InputError(str(path), "/plan", "missing: not a run file of daq run") from None
         # the rows every column has (a writer killed between two columns' writes); a torn
         # tail (the chunk a killed writer was writing) leaves the plan incomplete
+        rows = {}
         for table, columns in (
             ("plan/postures", {"pose": pose}),
             ("plan/setpoints", {"move": move, "sliders": sliders}),
@@ -475,12 +476,8 @@ def _recorded_plan(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             n, torn = table_extent(columns)
             if torn:
                 raise InputError(str(path), "/" + table, torn_text(table, torn) + ": incomplete")
-        n = min(move.shape[0], sliders.shape[0])
-        return (
-            read_rows(pose, pose.shape[0], path),
-            read_rows(move, n, path),
-            read_rows(sliders, n, path),
-        )
+            rows.update({k: read_rows(ds, n, path) for k, ds in columns.items()})
+        return rows["pose"], rows["move"], rows["sliders"]
 
 
 def recorded_text(path: Path, key: str) -> str:

@@ -75,19 +75,15 @@ class RawDrain:
 def frame_block_columns(blocks: Sequence[FrameBlock]) -> dict[str, np.ndarray]:
     """The rows of `/raw/can/<transport>` of received blocks of frames, in order."""
 
-    def each(name: str) -> np.ndarray:
-        parts = [getattr(b, name) for b in blocks]
+    def joined(parts: list[np.ndarray]) -> np.ndarray:
         return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
-    def times(scalar: str, column: str) -> np.ndarray:
-        if all(getattr(b, column) is None for b in blocks):
-            return np.repeat([getattr(b, scalar) for b in blocks], [len(b) for b in blocks])
-        parts = [b.clock_column() if column == "clocks" else b.host_column() for b in blocks]
-        return parts[0] if len(parts) == 1 else np.concatenate(parts)
+    def each(name: str) -> np.ndarray:
+        return joined([getattr(b, name) for b in blocks])
 
     return {
-        "t_clock": times("t_clock", "clocks"),
-        "t_host": times("t_host", "hosts"),
+        "t_clock": joined([b.clock_column() for b in blocks]),
+        "t_host": joined([b.host_column() for b in blocks]),
         "stamp": each("stamps"),
         "id": each("ids"),
         "flags": each("extended").astype(np.uint8),

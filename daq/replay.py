@@ -48,7 +48,7 @@ from calib import InputError
 from daq.campaign_run import Outcome, execute
 from daq.hdf5_guard import call_with_deadline
 from daq.recorded_run import RecordedCampaign
-from daq.runfile import posture_count, read_rows, table_extent, torn_text
+from daq.runfile import group_extent, growing_columns, posture_count, read_rows, torn_text
 from daq.safe_write import atomic_output
 from drivers.clock import Clock, ScaledClock
 from drivers.replay_transport import Recorded, ReplayCan, ReplaySerial
@@ -97,7 +97,7 @@ def _read_recording(path: Path, transports: dict[str, str]) -> Recording:
             raise InputError(str(path), "/events", "a resumed run cannot be replayed")
         if "events/kind" in f and "events/t_clock" in f:
             # the rows before a torn tail (the chunk a killed writer was writing)
-            n, torn = table_extent(_columns(f["events"]))
+            n, torn = group_extent(f["events"], path)
             if torn:
                 left_out["events"] = torn
                 if resumed is None:  # (a file from before the attribute: its events tell)
@@ -120,7 +120,7 @@ def _read_recording(path: Path, transports: dict[str, str]) -> Recording:
             g = f[key]
             # the rows every column has (a writer killed between two columns' writes, a column
             # per turn of its loop, leaves the later ones shorter) before a torn tail
-            n, torn = table_extent(_columns(g))
+            n, torn = group_extent(g, path)
             if torn:
                 left_out[key] = torn
             cols = {c: read_rows(g[c], n, path) for c in g}
@@ -163,10 +163,6 @@ def _read_recording(path: Path, transports: dict[str, str]) -> Recording:
         start_clock,
         left_out,
     )
-
-
-def _columns(g: h5py.Group) -> dict[str, h5py.Dataset]:
-    return {k: v for k, v in g.items() if isinstance(v, h5py.Dataset) and v.ndim >= 1}
 
 
 def replay_clock(recording: Recording, speed: float | str) -> Clock:
@@ -366,7 +362,7 @@ def _posture_rows(g: h5py.Group, path: Path) -> tuple[int, dict[str, np.ndarray]
     """How many postures were completed (`posture_count`, as `read_run` counts them: a posture
     a killed writer was writing is left out), and their rows of every dataset of `/postures`."""
     n = posture_count(g, path)
-    return n, {k: read_rows(v, n, path) for k, v in _columns(g).items()}
+    return n, {k: read_rows(v, n, path) for k, v in growing_columns(g).items()}
 
 
 def _same_rows(x: np.ndarray, y: np.ndarray) -> np.ndarray:

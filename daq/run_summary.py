@@ -39,7 +39,7 @@ import numpy as np
 
 from calib import InputError
 from daq.hdf5_guard import call_with_deadline
-from daq.runfile import H5_ERRORS, h5_reason, open_run_file, posture_count, table_extent
+from daq.runfile import H5_ERRORS, damaged, group_extent, h5_reason, open_run_file, posture_count
 
 RUNTIME = "runtime"  # the source of the runtime's own events
 
@@ -111,10 +111,7 @@ def _rows(d: h5py.Dataset, a: int, b: int, path: Path) -> np.ndarray:
     try:
         return d[a:b]
     except H5_ERRORS as exc:
-        reason = h5_reason(exc)
-        if d.fletcher32 and "filter" in reason:
-            reason = "its data fail their checksum: the file is damaged"
-        raise InputError(str(path), d.name, reason) from None
+        raise InputError(str(path), d.name, damaged(d, exc) or h5_reason(exc)) from None
 
 
 def _texts(a: np.ndarray) -> list[str]:
@@ -152,7 +149,7 @@ def _events(f: h5py.File, path: Path) -> _Events:
     ds, _ = _columns(f, "events", {**cols, "detail": ("S", 1)}, path)
     out = _Events()
     # the rows before a torn tail (the chunk a killed writer was writing) of any column
-    n, out.torn = _extent(f, "events", path)
+    n, out.torn = group_extent(f["events"], path)
     for a in range(0, n, EVENT_CHUNK):
         b = min(a + EVENT_CHUNK, n)
         kinds, sources = (
@@ -182,17 +179,6 @@ def _events(f: h5py.File, path: Path) -> _Events:
     return out
 
 
-def _extent(f: h5py.File, group: str, path: Path) -> tuple[int, int]:
-    """The rows every column of a growing table has before a torn tail, and how many were left
-    out for it (`daq.runfile.table_extent`, over every column of the table)."""
-    try:
-        g = f[group]
-        columns = {k: g[k] for k in g if isinstance(g[k], h5py.Dataset) and g[k].ndim >= 1}
-        return table_extent(columns)
-    except H5_ERRORS as exc:
-        raise InputError(str(path), "/" + group, f"cannot be read ({h5_reason(exc)})") from None
-
-
 def _last_of_sessions(
     f: h5py.File, group: str, bounds: list[float], path: Path
 ) -> tuple[list[tuple[float, float] | None], int]:
@@ -200,7 +186,7 @@ def _last_of_sessions(
     `bounds` (host times), by bisection (a table of setpoints is not read whole), among the rows
     before a torn tail; and how many rows that left out."""
     ds, _ = _columns(f, group, {"t_clock": ("f", 1), "t_host": ("f", 1)}, path)
-    n, torn = _extent(f, group, path)
+    n, torn = group_extent(f[group], path)
     out: list[tuple[float, float] | None] = []
     for h in bounds:
         lo, hi = 0, n  # first row at or after h
@@ -354,12 +340,7 @@ def _summary(path: Path) -> RunSummary:
             },
             path,
         )
-        try:  # (less a posture torn when its writer was killed)
-            n = min(n, posture_count(f["postures"], path))
-        except InputError:
-            raise
-        except H5_ERRORS as exc:
-            raise InputError(str(path), "/postures", f"cannot be read ({h5_reason(exc)})") from None
+        n = min(n, posture_count(f["postures"], path))  # (less a posture torn when killed)
         p = {name: _rows(d, 0, n, path) for name, d in cols.items()}
         ev = _events(f, path)
         bounds = [h for _, h in ev.starts[1:]] + [math.inf]

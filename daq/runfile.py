@@ -179,6 +179,14 @@ def is_checksum_failure(exc: BaseException) -> bool:
     return isinstance(exc, OSError) and "filter returned failure" in str(exc)
 
 
+def damaged(ds: h5py.Dataset, exc: BaseException) -> str | None:
+    """What to say of a read of `ds` that failed with `exc` when its data fail their checksum
+    (None for any other failure)."""
+    if ds.fletcher32 and "filter" in h5_reason(exc):
+        return "its data fail their checksum: the file is damaged"
+    return None
+
+
 def readable_rows(ds: h5py.Dataset, n: int) -> int:
     """Of the first `n` rows of a growing table's column, those before its torn tail: `n` when
     the chunk that holds row n - 1 passes its checksum, else the start of the run of chunks up
@@ -211,14 +219,18 @@ def table_extent(columns: Mapping[str, h5py.Dataset]) -> tuple[int, int]:
     return m, n - m
 
 
-def _guarded(call: Any, path: Path, key: str) -> Any:
-    """`call()`, with an HDF5 error told as an InputError at `key`."""
+def growing_columns(g: h5py.Group) -> dict[str, h5py.Dataset]:
+    """The columns of a growing table: the datasets of its group with rows."""
+    return {k: v for k, v in g.items() if isinstance(v, h5py.Dataset) and v.ndim >= 1}
+
+
+def group_extent(g: h5py.Group, path: Path) -> tuple[int, int]:
+    """`table_extent` over every column of the growing table `g`; an HDF5 error is told as an
+    InputError at the group."""
     try:
-        return call()
-    except InputError:
-        raise
+        return table_extent(growing_columns(g))
     except H5_ERRORS as exc:
-        raise InputError(str(path), key, f"cannot be read ({h5_reason(exc)})") from None
+        raise InputError(str(path), g.name, f"cannot be read ({h5_reason(exc)})") from None
 
 
 def posture_count(grp: h5py.Group, path: Path, names: Sequence[str] | None = None) -> int:
@@ -226,8 +238,11 @@ def posture_count(grp: h5py.Group, path: Path, names: Sequence[str] | None = Non
     a killed writer was writing is in some columns only, or its row is torn in one: a row is a
     chunk of its own), InputError for a failing chunk anywhere else (damage)."""
     names = names if names is not None else [*POSTURE_FIELDS, "valid"]
-    columns = {k: grp[k] for k in names if k in grp and isinstance(grp[k], h5py.Dataset)}
-    n, lost = table_extent(columns)
+    try:
+        columns = {k: grp[k] for k in names if k in grp and isinstance(grp[k], h5py.Dataset)}
+        n, lost = table_extent(columns)
+    except H5_ERRORS as exc:
+        raise InputError(str(path), "/postures", f"cannot be read ({h5_reason(exc)})") from None
     if lost > 1 or (
         lost and any(ds.chunks is None or ds.chunks[0] != 1 for ds in columns.values())
     ):
@@ -357,11 +372,7 @@ def read_rows(ds: h5py.Dataset, n: int, path: Path) -> np.ndarray:
     try:
         return np.asarray(ds[:n])
     except H5_ERRORS as exc:
-        reason = h5_reason(exc)
-        if ds.fletcher32 and "filter" in reason:
-            reason = "its data fail their checksum: the file is damaged"
-        else:
-            reason = f"cannot be read ({reason})"
+        reason = damaged(ds, exc) or f"cannot be read ({h5_reason(exc)})"
         raise InputError(str(path), ds.name, reason) from None
 
 
@@ -396,7 +407,7 @@ def _read_run(path: Path) -> RunData:
             first = next(iter(lengths.values()))
             name, rows = next((k, r) for k, r in lengths.items() if r != first)
             raise InputError(str(path), f"/postures/{name}", f"has {rows} rows, expected {first}")
-        n = _guarded(lambda: posture_count(grp, path, list(columns)), path, "/postures")
+        n = posture_count(grp, path, list(columns))
         arrays = {name: read_rows(ds, n, path) for name, ds in columns.items()}
         sim = _get(f, "sim", path, "/sim")
         truth = None

@@ -57,22 +57,30 @@ def torn_copy(src: Path, dst: Path, dataset: str, chunk: int = -1) -> int:
     return int(before)
 
 
-def test_a_torn_events_table_is_read_up_to_the_tear(run_file: Path, tmp_path: Path) -> None:
+def inspected_torn(run_file: Path, tmp_path: Path, dataset: str) -> tuple[Path, int, str]:
+    """A copy of the run with the last chunk of `dataset` torn, the rows that tear takes, and
+    what `daq inspect` printed of it (which it says it left out)."""
     p = tmp_path / "run.h5"
     with h5py.File(run_file, "r") as f:
-        rows = f["events/kind"].shape[0]
-    before = torn_copy(run_file, p, "events/kind")
+        rows = f[dataset].shape[0]
+    lost = rows - torn_copy(run_file, p, dataset)
     r = daq("inspect", str(p), cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    assert f"torn: the last {rows - before} rows of /events fail their checksum" in r.stdout
-    assert f"run: {POSTURES} of {POSTURES} planned postures completed" in r.stdout
+    table = dataset.partition("/")[0]
+    assert f"torn: the last {lost} rows of /{table} fail their checksum" in r.stdout
+    return p, lost, r.stdout
+
+
+def test_a_torn_events_table_is_read_up_to_the_tear(run_file: Path, tmp_path: Path) -> None:
+    p, lost, shown = inspected_torn(run_file, tmp_path, "events/kind")
+    assert f"run: {POSTURES} of {POSTURES} planned postures completed" in shown
     r = daq("report", str(p), "--out", "report", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     page = (tmp_path / "report" / "index.html").read_text()
-    assert f"The last {rows - before} rows of /events fail their checksum" in page
+    assert f"The last {lost} rows of /events fail their checksum" in page
     r = daq("replay", str(p), "--out", "replay.h5", "--no-identify", cwd=tmp_path)
     assert r.returncode == 0, r.stderr  # (the file says it was not resumed: root attribute)
-    assert f"original: the last {rows - before} rows of /events fail" in r.stdout
+    assert f"original: the last {lost} rows of /events fail" in r.stdout
     with h5py.File(p, "r+") as f:
         del f.attrs["resumed"]  # a file from before the attribute: its events must tell
     r = daq("replay", str(p), "--out", "replay2.h5", "--no-identify", cwd=tmp_path)
@@ -80,13 +88,7 @@ def test_a_torn_events_table_is_read_up_to_the_tear(run_file: Path, tmp_path: Pa
 
 
 def test_a_torn_trajectory_table_is_read_up_to_the_tear(run_file: Path, tmp_path: Path) -> None:
-    p = tmp_path / "run.h5"
-    with h5py.File(run_file, "r") as f:
-        rows = f["trajectory/t_host"].shape[0]
-    before = torn_copy(run_file, p, "trajectory/t_host")
-    r = daq("inspect", str(p), cwd=tmp_path)
-    assert r.returncode == 0, r.stderr
-    assert f"torn: the last {rows - before} rows of /trajectory fail their checksum" in r.stdout
+    inspected_torn(run_file, tmp_path, "trajectory/t_host")
 
 
 def test_the_posture_being_written_when_killed_is_left_out(run_file: Path, tmp_path: Path) -> None:

@@ -25,7 +25,7 @@ import numpy as np
 
 from calib import InputError
 from daq.hdf5_guard import call_with_deadline
-from daq.runfile import H5_ERRORS, h5_reason, open_run_file, table_extent
+from daq.runfile import H5_ERRORS, damaged, group_extent, h5_reason, open_run_file
 
 MAX_EVENTS = 100_000
 CHANNELS = ("joints", "lvdt", "alpha", "beta", "phi")
@@ -89,11 +89,7 @@ def _read(ds: h5py.Dataset, path: Path, key: str, limit: int | None = None) -> n
     try:
         return np.asarray(ds[:limit] if limit is not None else ds[()])
     except H5_ERRORS as exc:
-        reason = h5_reason(exc)
-        if ds.fletcher32 and "filter" in reason:
-            reason = "its data fail their checksum: the file is damaged"
-        else:
-            reason = f"cannot be read ({reason})"
+        reason = damaged(ds, exc) or f"cannot be read ({h5_reason(exc)})"
         raise InputError(str(path), key, reason) from None
 
 
@@ -161,13 +157,8 @@ def _events(f: h5py.File, path: Path) -> Events | None:
             raise InputError(str(path), f"/events/{name}", "must be a 1-D dataset")
     # the rows every column has (a writer killed between two columns' writes, a column per turn
     # of its loop, leaves the later ones shorter) before a torn tail of any column (the chunk a
-    # killed writer was writing): `table_extent`, over every column as `daq inspect` counts
-    try:
-        total, torn = table_extent(
-            {k: v for k, v in grp.items() if isinstance(v, h5py.Dataset) and v.ndim >= 1}
-        )
-    except H5_ERRORS as exc:
-        raise InputError(str(path), "/events", f"cannot be read ({h5_reason(exc)})") from None
+    # killed writer was writing): `group_extent`, over every column as `daq inspect` counts
+    total, torn = group_extent(grp, path)
     n = min(total, MAX_EVENTS)
     cols = {k: _numbers(grp, k, path, f"/events/{k}", None, (), n) for k in EVENT_NUMBERS}
     text = {k: _strings(grp, k, path, f"/events/{k}", None, n) for k in EVENT_TEXT}
